@@ -1,0 +1,51 @@
+"""Interfaces between the control core and the harnesses that run it.
+
+A fin-angle law (C1 of the paper's Fig. 3: PID, or TD → ESO → MPC) runs every fin-loop
+period Ts and returns the swashplate set-point α_sr. The swashplate PD (C2, eq. 39) runs
+at the base tick and turns α_sr into the servo-valve current. :class:`FinServo` in
+``fin.py`` composes the two; the simulator, the HIL node and the daemon only ever call
+``FinServo.tick``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+
+@dataclass(slots=True)
+class FinLoopTelemetry:
+    """What a fin-angle law exposes after each step (read by status, diagnostics, plots).
+
+    Mutated in place every step so that the hot path allocates nothing.
+    """
+
+    planned_reference_rad: float = 0.0
+    planned_rate_rad_s: float = 0.0
+    swash_setpoint_rad: float = 0.0
+    disturbance_estimate: float = 0.0
+    qp_iterations: int = 0
+    qp_skipped: bool = False
+    qp_fallbacks: int = 0
+    qp_failures_in_row: int = 0
+
+
+@runtime_checkable
+class FinAngleLaw(Protocol):
+    """A fin-angle control law, stepped every ``ts_s`` seconds."""
+
+    name: str
+    ts_s: float
+    telemetry: FinLoopTelemetry
+
+    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        """Start from rest at the given measured angles (bumpless)."""
+        ...
+
+    def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        """One fin-loop step: fin angle command and measurements in, α_sr [rad] out.
+
+        ``swash_angle_rad`` is the swashplate angle actually applied (measured), which the
+        ESO of eq. 30 needs; a PID may ignore it.
+        """
+        ...

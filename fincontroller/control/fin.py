@@ -1,0 +1,58 @@
+"""Composition of the fin servo: fin-angle law (every Ts) → swashplate PD (every base tick).
+
+This is the one object that the offline simulator, the HIL node and the daemon all run:
+each base tick they call :meth:`FinServo.tick` with the newest samples and write the valve
+current it returns. No harness-specific branches live here.
+"""
+
+from __future__ import annotations
+
+from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry
+from fincontroller.control.swashplate import SwashplatePD
+
+
+class FinServo:
+    """Multi-rate fin servo: ``law`` every ``decimation`` ticks, ``pd`` every tick."""
+
+    __slots__ = ("_count", "decimation", "fin_step_due", "law", "pd", "swash_setpoint_rad")
+
+    def __init__(self, law: FinAngleLaw, pd: SwashplatePD) -> None:
+        ratio = law.ts_s / pd.gains.ts_s
+        decimation = round(ratio)
+        if decimation < 1 or abs(ratio - decimation) > 1e-9:
+            raise ValueError(
+                f"fin-loop period {law.ts_s} s must be a whole multiple of the base tick "
+                f"{pd.gains.ts_s} s"
+            )
+        self.law = law
+        self.pd = pd
+        self.decimation = decimation
+        self._count = 0
+        self.swash_setpoint_rad = 0.0
+        self.fin_step_due = True
+
+    @property
+    def telemetry(self) -> FinLoopTelemetry:
+        return self.law.telemetry
+
+    @property
+    def base_ts_s(self) -> float:
+        return self.pd.gains.ts_s
+
+    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        """Bumpless start from the measured state; the next tick runs the fin law."""
+        self.law.reset(fin_angle_rad, swash_angle_rad)
+        self.pd.reset(0.0)
+        self._count = 0
+        self.fin_step_due = True
+        self.swash_setpoint_rad = swash_angle_rad
+
+    def tick(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        """One base tick; returns the servo-valve current [A]."""
+        if self._count == 0:
+            self.swash_setpoint_rad = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)
+        self._count += 1
+        if self._count >= self.decimation:
+            self._count = 0
+        self.fin_step_due = self._count == 0
+        return self.pd.step(self.swash_setpoint_rad, swash_angle_rad)

@@ -1,0 +1,99 @@
+"""Fin-angle PID with integral clamp and incomplete derivative (paper eq. 42).
+
+    u(k)  = K_fp e(k) + K_fi esum(k) + u_d(k)
+    u_d(k) = β_cf u_d(k−1) + K_fd (1 − β_cf)(e(k) − e(k−1)) / T_s
+    esum  = Σ e T_s, clamped to ±i_l
+
+The paper gives the gains without units. We hold them in the paper's numbers together with
+the unit reading (``error_unit_rad``: one unit of e; ``output_unit_rad``: one unit of u, in
+swashplate radians) and convert to SI once, here. The clamp is applied to the accumulator
+itself, so the integral unwinds as soon as the error changes sign (anti-windup), instead of
+the raw sum growing behind a clamped output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from fincontroller.control.base import FinLoopTelemetry
+
+
+@dataclass(frozen=True, slots=True)
+class PidGains:
+    """Eq. 42 gains in the paper's units, plus the reading of those units."""
+
+    kp: float
+    ki: float
+    kd: float
+    beta: float
+    integral_limit: float
+    error_unit_rad: float
+    output_unit_rad: float
+
+
+class FinPid:
+    """Eq. 42 as a :class:`~fincontroller.control.base.FinAngleLaw`."""
+
+    __slots__ = (
+        "_d",
+        "_e_prev",
+        "_i_lim",
+        "_kd",
+        "_ki",
+        "_kp",
+        "_sum",
+        "gains",
+        "name",
+        "swash_limit_rad",
+        "telemetry",
+        "ts_s",
+    )
+
+    def __init__(self, name: str, gains: PidGains, ts_s: float, swash_limit_rad: float) -> None:
+        if not 0.0 <= gains.beta < 1.0:
+            raise ValueError("beta (β_cf) must be in [0, 1)")
+        self.name = name
+        self.gains = gains
+        self.ts_s = ts_s
+        self.swash_limit_rad = swash_limit_rad
+        scale = gains.output_unit_rad / gains.error_unit_rad
+        self._kp = gains.kp * scale
+        self._ki = gains.ki * scale
+        self._kd = gains.kd * scale
+        self._i_lim = gains.integral_limit * gains.error_unit_rad  # [rad·s]
+        self.telemetry = FinLoopTelemetry()
+        self._sum = 0.0
+        self._d = 0.0
+        self._e_prev = 0.0
+
+    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        self._sum = 0.0
+        self._d = 0.0
+        self._e_prev = 0.0
+        self.telemetry = FinLoopTelemetry(planned_reference_rad=fin_angle_rad)
+
+    @property
+    def integral_rad_s(self) -> float:
+        """The clamped integral of the error, ∫e dt [rad·s]."""
+        return self._sum
+
+    def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        e = command_rad - fin_angle_rad
+        s = self._sum + e * self.ts_s
+        lim = self._i_lim
+        self._sum = lim if s > lim else (-lim if s < -lim else s)
+        self._d = (
+            self.gains.beta * self._d
+            + self._kd * (1.0 - self.gains.beta) * (e - self._e_prev) / self.ts_s
+        )
+        self._e_prev = e
+        u = self._kp * e + self._ki * self._sum + self._d
+        umax = self.swash_limit_rad
+        u = umax if u > umax else (-umax if u < -umax else u)
+        if not math.isfinite(u):
+            u = 0.0
+        t = self.telemetry
+        t.planned_reference_rad = command_rad
+        t.swash_setpoint_rad = u
+        return u

@@ -1,0 +1,1 @@
+"""The real-time runtime: loop, modes, supervision, service, operator socket."""

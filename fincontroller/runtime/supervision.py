@@ -1,0 +1,372 @@
+"""Fault supervision (design.md §5) as a pure function of the inputs the loop passes in.
+
+Every fault has a stable snake_case name, a counter of occurrences, a first-seen and a
+last-seen time and a current level (none, warning, trip). A trip *latches* (the loop puts
+the mode machine into FAULT); :meth:`Supervisor.reset` clears the latches and is only
+allowed by the loop when :meth:`Supervisor.trip_cause` reports no trip condition present.
+
+Nothing here reads a clock: times are integers in nanoseconds of the loop's monotonic
+clock, passed in through :class:`Inputs`. :meth:`Supervisor.update` allocates nothing per
+tick beyond Python's float arithmetic (it updates preallocated :class:`FaultState` records).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+#: the 15 faults, in the order of the fault bits of the ControllerStatus/Diagnostics frames
+FAULT_NAMES: tuple[str, ...] = (
+    "fin_sensor_timeout",
+    "swash_sensor_timeout",
+    "fin_sensor_e2e",
+    "swash_sensor_e2e",
+    "fin_out_of_range",
+    "follow_up",
+    "over_travel",
+    "hpu_overpressure",
+    "charge_pressure_low",
+    "oil_temperature_high",
+    "oil_level_low",
+    "solver",
+    "overrun",
+    "non_finite",
+    "bus",
+)
+
+
+class Level(enum.IntEnum):
+    NONE = 0
+    WARNING = 1
+    TRIP = 2
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Supervision thresholds in SI (s, rad, rad/s, Pa, °C, fraction); built from config."""
+
+    fin_timeout_s: float
+    swash_timeout_s: float
+    hpu_timeout_s: float
+    startup_grace_s: float = 1.0
+    e2e_trip_consecutive: int = 3
+    fin_range_rad: float = math.radians(47.0)
+    fin_rate_limit_rad_s: float = math.radians(150.0)
+    fin_sample_period_s: float = 0.001  # floor of the dt used for the rate check
+    out_of_range_consecutive: int = 3
+    over_travel_rad: float = math.radians(44.0)
+    follow_up_band_rad: float = math.radians(3.0)
+    follow_up_warning_s: float = 1.0
+    follow_up_trip_s: float = 3.0
+    pressure_warning_pa: float = 14.5e6
+    pressure_trip_pa: float = 15.5e6
+    charge_warning_pa: float = 1.2e6
+    charge_trip_pa: float = 0.8e6
+    oil_temp_warning_c: float = 60.0
+    oil_temp_trip_c: float = 70.0
+    oil_level_warning: float = 0.30
+    oil_level_trip: float = 0.15
+    solver_trip_streak: int = 5
+    overrun_trip_streak: int = 5
+    bus_trip_s: float = 0.1
+
+
+class Inputs:
+    """What the loop knows this tick; a single instance is mutated in place every tick.
+
+    ``*_last_ns`` are the times of the newest *valid* frame of each source (-1: never).
+    ``fin_new`` says whether ``fin_rad`` is a new sample this tick.
+    """
+
+    __slots__ = (
+        "bus_healthy",
+        "charge_pressure_pa",
+        "command_rad",
+        "fin_e2e_bad",
+        "fin_e2e_bad_in_row",
+        "fin_last_ns",
+        "fin_new",
+        "fin_rad",
+        "hpu_last_ns",
+        "in_init",
+        "non_finite",
+        "now_ns",
+        "oil_level",
+        "oil_temp_c",
+        "overran",
+        "overruns_in_row",
+        "servo_active",
+        "solver_failures_in_row",
+        "solver_fallbacks",
+        "start_ns",
+        "swash_e2e_bad",
+        "swash_e2e_bad_in_row",
+        "swash_last_ns",
+        "system_pressure_pa",
+    )
+
+    def __init__(self) -> None:
+        self.now_ns = 0
+        self.start_ns = 0
+        self.in_init = True
+        self.fin_last_ns = -1
+        self.swash_last_ns = -1
+        self.hpu_last_ns = -1
+        self.fin_e2e_bad = False  # a bad fin frame this tick
+        self.fin_e2e_bad_in_row = 0
+        self.swash_e2e_bad = False
+        self.swash_e2e_bad_in_row = 0
+        self.fin_new = False
+        self.fin_rad = 0.0
+        self.command_rad = 0.0
+        self.servo_active = False
+        self.system_pressure_pa = 0.0
+        self.charge_pressure_pa = 0.0
+        self.oil_temp_c = 0.0
+        self.oil_level = 1.0
+        self.solver_failures_in_row = 0
+        self.solver_fallbacks = 0  # cumulative count from the fin law's telemetry
+        self.overran = False  # the previous tick finished after its successor's deadline
+        self.overruns_in_row = 0
+        self.non_finite = False
+        self.bus_healthy = True
+
+
+class FaultState:
+    """One fault's record; mutated in place."""
+
+    __slots__ = ("count", "first_seen_ns", "last_seen_ns", "latched", "level", "name", "trips")
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.level = Level.NONE  # the condition now
+        self.count = 0  # occurrences: rising edges from NONE
+        self.trips = 0  # rising edges to TRIP
+        self.first_seen_ns = -1
+        self.last_seen_ns = -1
+        self.latched = False  # tripped since the last reset
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "level": self.level.name.lower(),
+            "count": self.count,
+            "trips": self.trips,
+            "first_seen_ns": self.first_seen_ns if self.first_seen_ns >= 0 else None,
+            "last_seen_ns": self.last_seen_ns if self.last_seen_ns >= 0 else None,
+            "latched": self.latched,
+        }
+
+
+def _ns(seconds: float) -> int:
+    return round(seconds * 1e9)
+
+
+def _band(value: float, warning: float, trip: float, high: bool) -> Level:
+    if high:
+        return Level.TRIP if value > trip else (Level.WARNING if value > warning else Level.NONE)
+    return Level.TRIP if value < trip else (Level.WARNING if value < warning else Level.NONE)
+
+
+class Supervisor:
+    """Evaluates every fault once per tick from :class:`Inputs`."""
+
+    def __init__(self, limits: Limits) -> None:
+        self.limits = limits
+        self.faults: tuple[FaultState, ...] = tuple(FaultState(n) for n in FAULT_NAMES)
+        self.by_name = {f.name: f for f in self.faults}
+        (
+            self._fin_to,
+            self._swash_to,
+            self._fin_e2e,
+            self._swash_e2e,
+            self._range,
+            self._follow,
+            self._travel,
+            self._press,
+            self._charge,
+            self._temp,
+            self._level,
+            self._solver,
+            self._overrun,
+            self._nan,
+            self._bus,
+        ) = self.faults
+        self._fin_timeout_ns = _ns(limits.fin_timeout_s)
+        self._swash_timeout_ns = _ns(limits.swash_timeout_s)
+        self._hpu_timeout_ns = _ns(limits.hpu_timeout_s)
+        self._grace_ns = _ns(limits.startup_grace_s)
+        self._follow_warn_ns = _ns(limits.follow_up_warning_s)
+        self._follow_trip_ns = _ns(limits.follow_up_trip_s)
+        self._bus_trip_ns = _ns(limits.bus_trip_s)
+        self._prev_fin = math.nan
+        self._prev_fin_ns = -1
+        self._range_in_row = 0
+        self._follow_since = -1
+        self._bus_bad_since = -1
+        self._fallbacks_seen = 0
+        self.hpu_stale = False
+        self.new_trip: FaultState | None = None  # the first fault that tripped this update
+
+    # -- queries ----------------------------------------------------------------------------
+    def trip_cause(self) -> str | None:
+        """Name of a fault whose trip condition is present now, or None."""
+        for f in self.faults:
+            if f.level is Level.TRIP:
+                return f.name
+        return None
+
+    def latched(self) -> list[str]:
+        return [f.name for f in self.faults if f.latched]
+
+    def active(self) -> list[str]:
+        """Faults whose condition is present now or whose trip is latched."""
+        return [f.name for f in self.faults if f.latched or f.level is not Level.NONE]
+
+    def bits(self) -> int:
+        """Bit i set when fault i (FAULT_NAMES order) is present or latched."""
+        b = 0
+        for i, f in enumerate(self.faults):
+            if f.latched or f.level is not Level.NONE:
+                b |= 1 << i
+        return b
+
+    def reset(self) -> None:
+        """Clear the latches (call only when :meth:`trip_cause` is None)."""
+        for f in self.faults:
+            f.latched = False
+
+    # -- the per-tick evaluation ------------------------------------------------------------
+    def _set(self, f: FaultState, level: Level, now: int) -> None:
+        prev = f.level
+        if level is not Level.NONE:
+            if prev is Level.NONE:
+                f.count += 1
+                if f.first_seen_ns < 0:
+                    f.first_seen_ns = now
+            f.last_seen_ns = now
+            if level is Level.TRIP and prev is not Level.TRIP:
+                f.trips += 1
+                if not f.latched:
+                    f.latched = True
+                    if self.new_trip is None:
+                        self.new_trip = f
+        f.level = level
+
+    def _timeout(self, last: int, timeout_ns: int, x: Inputs) -> Level:
+        if last < 0:  # never seen: a fault only once the start-up grace is over
+            return Level.TRIP if x.now_ns - x.start_ns > self._grace_ns else Level.NONE
+        return Level.TRIP if x.now_ns - last > timeout_ns else Level.NONE
+
+    def _e2e(self, f: FaultState, bad: bool, in_row: int, now: int) -> None:
+        if in_row >= self.limits.e2e_trip_consecutive:
+            self._set(f, Level.TRIP, now)
+        elif bad or in_row > 0:
+            self._set(f, Level.WARNING, now)
+        else:
+            self._set(f, Level.NONE, now)
+
+    def update(self, x: Inputs) -> FaultState | None:
+        """Evaluate all faults; returns the first fault that newly tripped, else None."""
+        self.new_trip = None
+        lim = self.limits
+        now = x.now_ns
+        set_ = self._set
+
+        set_(self._fin_to, self._timeout(x.fin_last_ns, self._fin_timeout_ns, x), now)
+        set_(self._swash_to, self._timeout(x.swash_last_ns, self._swash_timeout_ns, x), now)
+
+        self._e2e(self._fin_e2e, x.fin_e2e_bad, x.fin_e2e_bad_in_row, now)
+        self._e2e(self._swash_e2e, x.swash_e2e_bad, x.swash_e2e_bad_in_row, now)
+
+        fin = x.fin_rad
+        if x.fin_new and math.isfinite(fin):
+            bad = abs(fin) > lim.fin_range_rad
+            if self._prev_fin_ns >= 0 and math.isfinite(self._prev_fin):
+                dt = (now - self._prev_fin_ns) * 1e-9
+                if dt < lim.fin_sample_period_s:
+                    dt = lim.fin_sample_period_s
+                if abs(fin - self._prev_fin) > lim.fin_rate_limit_rad_s * dt:
+                    bad = True
+            self._prev_fin = fin
+            self._prev_fin_ns = now
+            self._range_in_row = self._range_in_row + 1 if bad else 0
+            if self._range_in_row >= lim.out_of_range_consecutive:
+                set_(self._range, Level.TRIP, now)
+            elif bad:
+                set_(self._range, Level.WARNING, now)
+            else:
+                set_(self._range, Level.NONE, now)
+            set_(self._travel, Level.TRIP if abs(fin) > lim.over_travel_rad else Level.NONE, now)
+
+        if x.servo_active and math.isfinite(fin):
+            if abs(x.command_rad - fin) > lim.follow_up_band_rad:
+                if self._follow_since < 0:
+                    self._follow_since = now
+                held = now - self._follow_since
+                if held >= self._follow_trip_ns:
+                    set_(self._follow, Level.TRIP, now)
+                elif held >= self._follow_warn_ns:
+                    set_(self._follow, Level.WARNING, now)
+                else:
+                    set_(self._follow, Level.NONE, now)
+            else:
+                self._follow_since = -1
+                set_(self._follow, Level.NONE, now)
+        else:
+            self._follow_since = -1
+            set_(self._follow, Level.NONE, now)
+
+        hpu_level = self._timeout(x.hpu_last_ns, self._hpu_timeout_ns, x)
+        self.hpu_stale = hpu_level is Level.TRIP
+        if x.hpu_last_ns >= 0:
+            set_(
+                self._press,
+                _band(x.system_pressure_pa, lim.pressure_warning_pa, lim.pressure_trip_pa, True),
+                now,
+            )
+            set_(
+                self._charge,
+                _band(x.charge_pressure_pa, lim.charge_warning_pa, lim.charge_trip_pa, False),
+                now,
+            )
+            set_(
+                self._temp,
+                _band(x.oil_temp_c, lim.oil_temp_warning_c, lim.oil_temp_trip_c, True),
+                now,
+            )
+            set_(
+                self._level,
+                _band(x.oil_level, lim.oil_level_warning, lim.oil_level_trip, False),
+                now,
+            )
+
+        if x.servo_active and x.solver_failures_in_row >= lim.solver_trip_streak:
+            set_(self._solver, Level.TRIP, now)
+        elif x.servo_active and x.solver_fallbacks > self._fallbacks_seen:
+            set_(self._solver, Level.WARNING, now)
+        else:
+            set_(self._solver, Level.NONE, now)
+        self._fallbacks_seen = x.solver_fallbacks
+
+        if x.overruns_in_row >= lim.overrun_trip_streak:
+            set_(self._overrun, Level.TRIP, now)
+        elif x.overran:
+            set_(self._overrun, Level.WARNING, now)
+        else:
+            set_(self._overrun, Level.NONE, now)
+
+        set_(self._nan, Level.TRIP if x.non_finite else Level.NONE, now)
+
+        if x.bus_healthy:
+            self._bus_bad_since = -1
+            bus_level = Level.NONE
+        else:
+            if self._bus_bad_since < 0:
+                self._bus_bad_since = now
+            long_bad = now - self._bus_bad_since >= self._bus_trip_ns
+            bus_level = Level.TRIP if long_bad else Level.WARNING
+        if self.hpu_stale:  # HPU status missing: the pressure and oil checks are blind
+            bus_level = Level.TRIP
+        set_(self._bus, bus_level, now)
+        return self.new_trip

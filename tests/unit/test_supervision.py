@@ -1,0 +1,235 @@
+"""Supervisor: each fault's warning/trip condition, counters, first-seen, latch and reset."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from fincontroller.runtime.supervision import FAULT_NAMES, Inputs, Level, Limits, Supervisor
+
+MS = 1_000_000
+LIM = Limits(fin_timeout_s=0.002, swash_timeout_s=0.002, hpu_timeout_s=0.02)
+
+
+class Rig:
+    """A supervisor fed with healthy inputs every 1 ms tick, which tests then spoil."""
+
+    def __init__(self, limits: Limits = LIM) -> None:
+        self.sup = Supervisor(limits)
+        self.x = Inputs()
+        x = self.x
+        x.in_init = False
+        x.system_pressure_pa = 10e6
+        x.charge_pressure_pa = 1.5e6
+        x.oil_temp_c = 40.0
+        x.oil_level = 0.8
+        self.fresh = {"fin", "swash", "hpu"}
+
+    def tick(self, n: int = 1) -> list[str]:
+        tripped = []
+        for _ in range(n):
+            x = self.x
+            x.now_ns += MS
+            if "fin" in self.fresh:
+                x.fin_last_ns = x.now_ns
+                x.fin_new = True
+            else:
+                x.fin_new = False
+            if "swash" in self.fresh:
+                x.swash_last_ns = x.now_ns
+            if "hpu" in self.fresh:
+                x.hpu_last_ns = x.now_ns
+            t = self.sup.update(x)
+            if t is not None:
+                tripped.append(t.name)
+        return tripped
+
+    def level(self, name: str) -> Level:
+        return self.sup.by_name[name].level
+
+
+def test_names_are_the_fifteen_of_the_issue() -> None:
+    assert len(FAULT_NAMES) == 15 and len(set(FAULT_NAMES)) == 15
+    try:
+        from fincontroller.faults import FAULT_BITS
+    except ImportError:
+        pytest.skip("fincontroller.faults not present")
+    assert tuple(FAULT_BITS) == FAULT_NAMES
+
+
+def test_healthy_inputs_raise_nothing() -> None:
+    r = Rig()
+    assert r.tick(100) == []
+    assert r.sup.active() == [] and r.sup.bits() == 0 and r.sup.trip_cause() is None
+
+
+@pytest.mark.parametrize(
+    ("sensor", "name"), [("fin", "fin_sensor_timeout"), ("swash", "swash_sensor_timeout")]
+)
+def test_sensor_timeout_within_three_cycles(sensor: str, name: str) -> None:
+    r = Rig()
+    r.tick(10)
+    last = r.x.now_ns
+    r.fresh.discard(sensor)
+    tripped: list[str] = []
+    while not tripped:
+        tripped = r.tick()
+    assert tripped == [name]
+    assert r.x.now_ns - last <= 3 * MS  # cycle time 1 ms
+    f = r.sup.by_name[name]
+    assert f.latched and f.count == 1 and f.trips == 1 and f.first_seen_ns == r.x.now_ns
+    assert r.sup.trip_cause() == name
+    r.fresh.add(sensor)
+    r.tick()
+    assert r.sup.trip_cause() is None
+    assert name in r.sup.active()  # still latched until reset
+    r.sup.reset()
+    assert r.sup.active() == []
+    assert f.count == 1 and f.first_seen_ns >= 0  # history kept
+
+
+def test_startup_grace() -> None:
+    sup = Supervisor(LIM)
+    x = Inputs()
+    x.start_ns = 0
+    for t in range(1, 1000):
+        x.now_ns = t * MS
+        assert sup.update(x) is None
+    x.now_ns = 1001 * MS
+    assert sup.update(x).name == "fin_sensor_timeout"
+    assert {"fin_sensor_timeout", "swash_sensor_timeout", "bus"} <= set(sup.latched())
+
+
+def test_e2e_warning_then_trip_after_consecutive_bad_frames() -> None:
+    r = Rig()
+    r.tick()
+    r.x.fin_e2e_bad = True
+    r.x.fin_e2e_bad_in_row = 1
+    assert r.tick() == [] and r.level("fin_sensor_e2e") is Level.WARNING
+    r.x.fin_e2e_bad = False
+    r.x.fin_e2e_bad_in_row = 0
+    r.tick()
+    assert r.level("fin_sensor_e2e") is Level.NONE
+    assert r.sup.by_name["fin_sensor_e2e"].count == 1
+    r.x.swash_e2e_bad = True
+    r.x.swash_e2e_bad_in_row = 3
+    assert r.tick() == ["swash_sensor_e2e"]
+
+
+def test_fin_out_of_range_and_implausible_rate() -> None:
+    r = Rig()
+    r.tick()
+    r.x.fin_rad = math.radians(50.0)  # beyond the sensor's plausible range (and a jump)
+    assert r.tick() == ["over_travel"]
+    assert r.level("fin_out_of_range") is Level.WARNING
+    assert r.tick(2) == ["fin_out_of_range"]
+    r2 = Rig()
+    r2.tick()
+    for i in range(3):  # +1° per ms = 1000°/s: implausible
+        r2.x.fin_rad = math.radians(i + 1.0)
+        out = r2.tick()
+    assert out == ["fin_out_of_range"]
+
+
+def test_over_travel_threshold() -> None:
+    r = Rig()
+    r.x.fin_rad = math.radians(43.9)
+    r.tick()
+    assert r.level("over_travel") is Level.NONE
+    r.x.fin_rad = math.radians(44.05)
+    assert r.tick() == ["over_travel"]
+
+
+def test_follow_up_warning_then_trip_only_when_active() -> None:
+    r = Rig()
+    r.x.command_rad = math.radians(10.0)
+    r.tick(5000)  # servo inactive: no follow-up supervision
+    assert r.level("follow_up") is Level.NONE
+    r.x.servo_active = True
+    r.tick(999)
+    assert r.level("follow_up") is Level.NONE
+    r.tick(2)
+    assert r.level("follow_up") is Level.WARNING
+    out = []
+    for _ in range(2000):
+        out += r.tick()
+    assert out == ["follow_up"]
+    r.x.command_rad = math.radians(1.0)  # within the 3° band
+    r.tick()
+    assert r.level("follow_up") is Level.NONE
+
+
+@pytest.mark.parametrize(
+    ("field", "warn", "trip", "name"),
+    [
+        ("system_pressure_pa", 14.8e6, 16e6, "hpu_overpressure"),
+        ("charge_pressure_pa", 1.0e6, 0.5e6, "charge_pressure_low"),
+        ("oil_temp_c", 65.0, 75.0, "oil_temperature_high"),
+        ("oil_level", 0.2, 0.1, "oil_level_low"),
+    ],
+)
+def test_hpu_warning_and_trip_levels(field: str, warn: float, trip: float, name: str) -> None:
+    r = Rig()
+    r.tick()
+    setattr(r.x, field, warn)
+    assert r.tick() == [] and r.level(name) is Level.WARNING
+    assert name in r.sup.active() and not r.sup.by_name[name].latched
+    setattr(r.x, field, trip)
+    assert r.tick() == [name] and r.sup.by_name[name].latched
+
+
+def test_hpu_status_missing_trips_bus() -> None:
+    r = Rig()
+    r.tick()
+    r.fresh.discard("hpu")
+    out = []
+    for _ in range(25):
+        out += r.tick()
+    assert out == ["bus"]
+
+
+def test_bus_unhealthy_warning_then_trip() -> None:
+    r = Rig()
+    r.x.bus_healthy = False
+    r.tick()
+    assert r.level("bus") is Level.WARNING
+    out = []
+    for _ in range(100):
+        out += r.tick()
+    assert out == ["bus"]
+
+
+def test_solver_overrun_non_finite() -> None:
+    r = Rig()
+    r.x.servo_active = True
+    r.x.solver_fallbacks = 1
+    r.tick()
+    assert r.level("solver") is Level.WARNING
+    r.tick()
+    assert r.level("solver") is Level.NONE
+    r.x.solver_failures_in_row = 5
+    assert r.tick() == ["solver"]
+    r.x.overran = True
+    r.x.overruns_in_row = 1
+    r.tick()
+    assert r.level("overrun") is Level.WARNING
+    r.x.overruns_in_row = 5
+    assert r.tick() == ["overrun"]
+    r.x.non_finite = True
+    assert r.tick() == ["non_finite"]
+    assert r.sup.trip_cause() == "solver"
+    assert r.sup.bits() == (1 << 11) | (1 << 12) | (1 << 13)
+
+
+def test_counter_counts_occurrences_not_ticks() -> None:
+    r = Rig()
+    for _ in range(3):
+        r.x.oil_temp_c = 65.0
+        r.tick(10)
+        r.x.oil_temp_c = 40.0
+        r.tick(10)
+    f = r.sup.by_name["oil_temperature_high"]
+    assert f.count == 3 and f.trips == 0
+    d = f.as_dict()
+    assert d["count"] == 3 and d["level"] == "none" and d["first_seen_ns"] == 1 * MS

@@ -1,0 +1,43 @@
+"""Time-optimal settling bound: the fastest any controller could settle a step on this plant.
+
+Method (from the plant parameters alone):
+
+1. The fin moves no faster than the pump can displace oil: the piston speed is
+   ẏ = Q/A_e with Q = Q_max·s(t), s = α_s/α_s,max ∈ [−1, 1] (eq. 9), and the fin angle
+   follows the rocker geometry y = R·sin α. Leakage, compressibility, inertia and load can
+   only slow it down, so they are left out — the bound stays a lower bound.
+2. The swashplate cannot jump: s(t) slews at most at 1/T_r, where T_r is the no-load time of
+   a stroke from zero to full swash at the servo valve's rated flow (half of a full
+   −max → +max stroke).
+3. The step is settled in the ±2 % band when the fin reaches the near band edge
+   α_target ∓ 0.02·|Δα| and stays — for a response without overshoot it must arrive there
+   at rest, i.e. with the swashplate back at zero.
+
+The fastest such profile of s(t) is bang-coast-bang in the slew limit: ramp to full swash,
+cruise, ramp back to zero on arrival. Covering the rocker displacement D = R·|sin α_edge −
+sin α_0| takes t = D/v_max + T_r when D ≥ v_max·T_r, or t = 2·√(D·T_r/v_max) for short
+steps that never reach full swash, where v_max = Q_max/A_e.
+"""
+
+from __future__ import annotations
+
+import math
+
+from hil.params import PlantParams
+
+
+def bound_settling_time_s(
+    params: PlantParams, from_deg: float, to_deg: float, band: float = 0.02
+) -> float:
+    """The time-optimal ±``band`` settling time [s] of a step ``from_deg`` → ``to_deg``."""
+    delta = to_deg - from_deg
+    if delta == 0.0:
+        return 0.0
+    edge = math.radians(to_deg - math.copysign(band * abs(delta), delta))
+    r = params.rocker.arm_m
+    distance = abs(r * (math.sin(edge) - math.sin(math.radians(from_deg))))
+    v_max = params.pump_max_flow_m3_s / params.cylinder_area_m2
+    t_ramp = params.swash_stroke_time_s / 2.0
+    if distance >= v_max * t_ramp:
+        return distance / v_max + t_ramp
+    return 2.0 * math.sqrt(distance * t_ramp / v_max)

@@ -1,0 +1,123 @@
+"""Plant parameters: one YAML file of {value, unit, source, min, max} records.
+
+``load_plant_params(overrides=["fluid.bulk_modulus_pa=5e8"])`` returns a
+:class:`PlantParams` with one attribute per group (``params.fluid.bulk_modulus_pa``).
+Unknown keys and values outside a parameter's physical range are refused with a
+:class:`~fincontroller.settings.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+from fincontroller.settings import ConfigError, apply_overrides, load_yaml
+
+DEFAULT_PLANT_FILE = Path(__file__).with_name("plant.yaml")
+RECORD_KEYS = {"value", "unit", "source", "min", "max"}
+KN = 1852.0 / 3600.0  # m/s per knot
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Validated plant parameters (grouped) plus the derived quantities the model uses."""
+
+    groups: dict[str, SimpleNamespace]
+    records: dict[str, dict[str, Any]]
+
+    def __getattr__(self, name: str) -> SimpleNamespace:
+        try:
+            return self.__dict__["groups"][name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def value(self, key: str) -> float:
+        """The value of dotted ``key`` (e.g. ``"pump.speed_rpm"``)."""
+        try:
+            return self.records[key]["value"]
+        except KeyError:
+            raise ConfigError(f"{key}: unknown plant parameter") from None
+
+    # --- derived quantities (SI) -------------------------------------------------------
+    @property
+    def max_swash_rad(self) -> float:
+        return math.radians(self.pump.max_swash_deg)
+
+    @property
+    def pump_max_flow_m3_s(self) -> float:
+        """Q_max = n_p d_p at full swash (eq. 9)."""
+        return self.pump.displacement_m3_per_rev * self.pump.speed_rpm / 60.0
+
+    @property
+    def cylinder_area_m2(self) -> float:
+        """Equivalent area of the force couple: cap + annulus (design.md §4)."""
+        c = self.cylinder
+        cap = math.pi / 4.0 * c.piston_diameter_m**2
+        rod = math.pi / 4.0 * c.rod_diameter_m**2
+        return cap + (cap - rod)
+
+    @property
+    def ship_speed_m_s(self) -> float:
+        return self.ship.speed_kn * KN
+
+    @property
+    def swash_stroke_time_s(self) -> float:
+        """No-load time for a full −max → +max swashplate stroke at rated valve flow."""
+        s = self.swashplate
+        y_max = s.lever_m * math.tan(self.max_swash_rad)
+        return 2.0 * y_max * s.piston_area_m2 / s.valve_rated_flow_m3_s
+
+
+def load_plant_params(overrides: Iterable[str] = (), path: str | Path | None = None) -> PlantParams:
+    """Read the plant file, apply ``KEY=VALUE`` overrides to the values, validate ranges."""
+    tree = load_yaml(path or DEFAULT_PLANT_FILE)
+    tree = apply_overrides(tree, overrides, leaf="value")
+    groups: dict[str, SimpleNamespace] = {}
+    records: dict[str, dict[str, Any]] = {}
+    for gname, group in tree.items():
+        if not isinstance(group, dict):
+            raise ConfigError(f"{gname}: expected a group of parameters")
+        values: dict[str, float] = {}
+        for pname, rec in group.items():
+            key = f"{gname}.{pname}"
+            _check_record(key, rec)
+            values[pname] = float(rec["value"])
+            records[key] = dict(rec, value=float(rec["value"]))
+        groups[gname] = SimpleNamespace(**values)
+    params = PlantParams(groups=groups, records=records)
+    _check_consistency(params)
+    return params
+
+
+def _check_record(key: str, rec: Any) -> None:
+    if not isinstance(rec, dict) or set(rec) != RECORD_KEYS:
+        raise ConfigError(f"{key}: a parameter needs exactly the fields {sorted(RECORD_KEYS)}")
+    v = rec["value"]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f"{key}: expected a finite number, got {v!r}")
+    lo, hi = rec["min"], rec["max"]
+    if not lo <= v <= hi:
+        raise ConfigError(
+            f"{key}: {v!r} {rec['unit']} is outside the physical range [{lo:g}, {hi:g}]"
+        )
+
+
+def _check_consistency(p: PlantParams) -> None:
+    c = p.cylinder
+    if c.rod_diameter_m >= c.piston_diameter_m:
+        raise ConfigError("cylinder.rod_diameter_m: must be smaller than the piston diameter")
+    if p.friction.mu_static < p.friction.mu_coulomb:
+        raise ConfigError("friction.mu_static: must be at least friction.mu_coulomb")
+    reach = c.stroke_m / 2.0 / p.rocker.arm_m
+    if reach < math.sin(math.radians(p.rocker.stop_deg)) - 1e-3:
+        raise ConfigError(
+            "rocker.stop_deg: the cylinders' half stroke does not reach the mechanical stop "
+            f"(R sin(stop) = {p.rocker.arm_m * math.sin(math.radians(p.rocker.stop_deg)):.4f} m "
+            f"> stroke/2 = {c.stroke_m / 2:.4f} m)"
+        )
+    if p.circuit.charge_pressure_pa >= p.circuit.relief_pressure_pa:
+        raise ConfigError("circuit.charge_pressure_pa: must be below the relief pressure")

@@ -1,0 +1,312 @@
+"""The service's YAML configuration (``fincontroller run --config FILE --set KEY=VALUE``).
+
+Loading order: the defaults of the dataclasses below, the file merged over them, then the
+``--set`` overrides, then validation by :func:`fincontroller.settings.from_mapping`: an
+unknown key, a wrong type or a value out of range is a :class:`ConfigError` naming the
+dotted key. ``can.interface``, ``can.channel`` and ``service.socket`` have no default.
+Degrees, MPa, %, kn at this edge; :func:`supervision_limits` converts to SI once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import typing
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fincontroller.control.config import ControllerConfig
+from fincontroller.controller_config import load_controller_config
+from fincontroller.runtime.supervision import Limits
+from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
+
+INTERFACES = ("socketcan", "virtual", "serial")
+
+
+@dataclass(frozen=True)
+class CanSection:
+    interface: str = bounded(choices=INTERFACES, doc="python-can interface")
+    channel: str = bounded(doc="can0, vcan0, a virtual channel name or a serial device")
+    bitrate: int = bounded(1_000_000, min=10_000, max=1_000_000)
+    dbc: str | None = bounded(None, doc="DBC file; default: the packaged fin_ehss.dbc")
+    serial_baudrate: int = bounded(115_200, min=9600, max=4_000_000)
+
+
+@dataclass(frozen=True)
+class ServiceSection:
+    socket: str = bounded(doc="operator socket path (finctl)")
+    socket_group: str | None = bounded(None, doc="group owning the socket (mode 0660)")
+    watchdog: bool = True
+    status_period_s: float = bounded(0.02, min=0.001, max=1.0, doc="status snapshot period")
+    can_status: bool = True  # send ControllerStatus / Diagnostics / Heartbeat frames
+    log_level: str = bounded("info", choices=("debug", "info", "warning", "error"))
+    log_format: str = bounded("auto", choices=("auto", "json", "console"))
+
+
+@dataclass(frozen=True)
+class LoopSection:
+    rate_hz: int = bounded(1000, min=100, max=5000, doc="base tick (swashplate PD, valve)")
+    fin_rate_hz: int = bounded(200, min=10, max=5000, doc="fin loop (TD → ESO → MPC, or PID)")
+    history_ticks: int = bounded(10_000, min=100, max=10_000_000, doc="timing window")
+    spin_us: int = bounded(150, min=0, max=5000, doc="busy-wait before each deadline")
+
+
+@dataclass(frozen=True)
+class RealtimeSection:
+    sched_fifo_priority: int | None = bounded(None, min=1, max=99)
+    cpu_affinity: list[int] | None = None
+    mlockall: bool = False
+    gc_freeze: bool = True
+
+
+@dataclass(frozen=True)
+class FollowUpSection:
+    band_deg: float = bounded(3.0, min=0.1, max=20.0)
+    warning_s: float = bounded(1.0, min=0.01, max=60.0)
+    trip_s: float = bounded(3.0, min=0.01, max=120.0)
+
+
+@dataclass(frozen=True)
+class HpuLimits:
+    pressure_warning_mpa: float = bounded(14.5, min=0.0, max=40.0)
+    pressure_trip_mpa: float = bounded(15.5, min=0.0, max=40.0)
+    charge_warning_mpa: float = bounded(1.2, min=0.0, max=5.0)
+    charge_trip_mpa: float = bounded(0.8, min=0.0, max=5.0)
+    oil_temperature_warning_c: float = bounded(60.0, min=-40.0, max=150.0)
+    oil_temperature_trip_c: float = bounded(70.0, min=-40.0, max=150.0)
+    oil_level_warning_pct: float = bounded(30.0, min=0.0, max=100.0)
+    oil_level_trip_pct: float = bounded(15.0, min=0.0, max=100.0)
+
+
+@dataclass(frozen=True)
+class SupervisionSection:
+    sensor_timeout_cycles: float = bounded(
+        2.0, min=1.5, max=2.0, doc="timeout = k × DBC cycle time (≤ 2 keeps detection ≤ 3 cycles)"
+    )
+    startup_grace_s: float = bounded(1.0, min=0.01, max=60.0)
+    e2e_trip_consecutive: int = bounded(3, min=1, max=100)
+    fin_range_deg: float = bounded(47.0, min=1.0, max=60.0)
+    fin_rate_limit_deg_s: float = bounded(150.0, min=1.0, max=10_000.0)
+    out_of_range_consecutive: int = bounded(3, min=1, max=100)
+    over_travel_deg: float = bounded(44.0, min=1.0, max=60.0)
+    follow_up: FollowUpSection = field(default_factory=FollowUpSection)
+    hpu: HpuLimits = field(default_factory=HpuLimits)
+    solver_trip_streak: int = bounded(5, min=1, max=10_000)
+    overrun_trip_streak: int = bounded(5, min=1, max=10_000)
+    bus_trip_s: float = bounded(0.1, min=0.0, max=10.0)
+    warning_hold_s: float = bounded(2.0, min=0.0, max=600.0, doc="status lists recent warnings")
+
+
+@dataclass(frozen=True)
+class ControllerSection:
+    name: str = bounded("pid1", choices=("pid1", "pid2", "mpc"))
+    config: str | None = bounded(None, doc="controller YAML; default: packaged controller.yaml")
+    overrides: list[str] = field(default_factory=list)  # KEY=VALUE on the controller YAML
+
+
+@dataclass(frozen=True)
+class SpeedLimitPoint:
+    speed_kn: float = bounded(min=0.0, max=40.0)
+    limit_deg: float = bounded(min=0.0, max=43.0)
+
+
+def _default_speed_limit() -> list[SpeedLimitPoint]:
+    """Placeholder table: 30° up to 14 kn, then constant lift (∝ v²·α) from 22° at 18 kn.
+
+    Set it from the fin's structural rating on a real installation.
+    """
+    pts = ((0.0, 30.0), (14.0, 30.0), (18.0, 22.0), (24.0, 12.4), (30.0, 8.0))
+    return [SpeedLimitPoint(v, a) for v, a in pts]
+
+
+@dataclass(frozen=True)
+class ModesSection:
+    initial_authority: str = bounded("remote", choices=("local", "remote"))
+    ccu_timeout_s: float = bounded(0.1, min=0.01, max=10.0, doc="CCU command considered lost")
+    # |fin| limit vs ship speed, linear between the points, held beyond the ends
+    conventional_speed_limit: list[SpeedLimitPoint] = field(default_factory=_default_speed_limit)
+    zero_speed_max_kn: float = bounded(3.0, min=0.0, max=40.0)
+    zero_speed_limit_deg: float = bounded(43.0, min=1.0, max=43.0)
+    local_limit_deg: float = bounded(43.0, min=1.0, max=43.0)
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    can: CanSection
+    service: ServiceSection
+    loop: LoopSection = field(default_factory=LoopSection)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
+    supervision: SupervisionSection = field(default_factory=SupervisionSection)
+    controller: ControllerSection = field(default_factory=ControllerSection)
+    modes: ModesSection = field(default_factory=ModesSection)
+
+    @property
+    def base_tick_s(self) -> float:
+        return 1.0 / self.loop.rate_hz
+
+    @property
+    def fin_decimation(self) -> int:
+        return self.loop.rate_hz // self.loop.fin_rate_hz
+
+
+# --- loading --------------------------------------------------------------------------------
+
+
+def _defaults(cls: type) -> dict[str, Any]:
+    """The tree of defaults of dataclass ``cls`` (required fields left out)."""
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            value = f.default_factory()
+            out[f.name] = _plain(value)
+        elif dataclasses.is_dataclass(hints[f.name]):
+            out[f.name] = _defaults(hints[f.name])
+    return out
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return dataclasses.asdict(value)  # type: ignore[arg-type]
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def config_tree(path: str | Path | None, overrides: Iterable[str] = ()) -> dict[str, Any]:
+    """Defaults ← file ← overrides, as a plain tree (not validated)."""
+    tree = _defaults(ServiceConfig)
+    if path is not None:
+        tree = _merge(tree, load_yaml(path))
+    return apply_overrides(tree, overrides)
+
+
+def load_service_config(path: str | Path | None, overrides: Iterable[str] = ()) -> ServiceConfig:
+    """Read, override and validate; every error is a ConfigError naming the dotted key."""
+    cfg = from_mapping(ServiceConfig, config_tree(path, overrides))
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: ServiceConfig) -> None:
+    """Cross-field checks that a single field's range cannot express."""
+    lp = cfg.loop
+    if lp.fin_rate_hz > lp.rate_hz or lp.rate_hz % lp.fin_rate_hz:
+        raise ConfigError(
+            f"loop.fin_rate_hz: {lp.fin_rate_hz} must divide loop.rate_hz ({lp.rate_hz})"
+        )
+    if cfg.realtime.cpu_affinity is not None:
+        for i, cpu in enumerate(cfg.realtime.cpu_affinity):
+            if cpu < 0:
+                raise ConfigError(f"realtime.cpu_affinity[{i}]: {cpu} is not a CPU number")
+    fu = cfg.supervision.follow_up
+    if fu.trip_s < fu.warning_s:
+        raise ConfigError(
+            f"supervision.follow_up.trip_s: {fu.trip_s} must be >= warning_s ({fu.warning_s})"
+        )
+    h = cfg.supervision.hpu
+    for key, warn, trip, high in (
+        ("pressure_trip_mpa", h.pressure_warning_mpa, h.pressure_trip_mpa, True),
+        ("charge_trip_mpa", h.charge_warning_mpa, h.charge_trip_mpa, False),
+        ("oil_temperature_trip_c", h.oil_temperature_warning_c, h.oil_temperature_trip_c, True),
+        ("oil_level_trip_pct", h.oil_level_warning_pct, h.oil_level_trip_pct, False),
+    ):
+        if (trip < warn) if high else (trip > warn):
+            raise ConfigError(
+                f"supervision.hpu.{key}: {trip:g} must be {'>=' if high else '<='} "
+                f"the warning level {warn:g}"
+            )
+    pts = cfg.modes.conventional_speed_limit
+    if not pts:
+        raise ConfigError("modes.conventional_speed_limit: needs at least one point")
+    for i in range(1, len(pts)):
+        if pts[i].speed_kn <= pts[i - 1].speed_kn:
+            raise ConfigError(
+                f"modes.conventional_speed_limit[{i}].speed_kn: speeds must increase "
+                f"({pts[i].speed_kn:g} after {pts[i - 1].speed_kn:g})"
+            )
+    if cfg.controller.config is not None and not Path(cfg.controller.config).is_file():
+        raise ConfigError(f"controller.config: no such file: {cfg.controller.config}")
+    if cfg.can.dbc is not None and not Path(cfg.can.dbc).is_file():
+        raise ConfigError(f"can.dbc: no such file: {cfg.can.dbc}")
+
+
+def controller_config(cfg: ServiceConfig) -> ControllerConfig:
+    """The controller's config, with the loop rates of the service config imposed on it."""
+    overrides = [
+        *cfg.controller.overrides,
+        f"base_tick_s={cfg.base_tick_s!r}",
+        f"fin_loop_period_s={1.0 / cfg.loop.fin_rate_hz!r}",
+    ]
+    try:
+        ccfg = load_controller_config(cfg.controller.config, overrides)
+    except ConfigError as exc:
+        raise ConfigError(f"controller: {exc}") from exc
+    from fincontroller.control.registry import available_controllers
+
+    if cfg.controller.name not in available_controllers(ccfg):
+        known = ", ".join(available_controllers(ccfg))
+        raise ConfigError(
+            f"controller.name: {cfg.controller.name!r} is not available in this build "
+            f"(available: {known})"
+        )
+    return ccfg
+
+
+def speed_limit_rad(points: list[SpeedLimitPoint], speed_kn: float) -> float:
+    """The CONVENTIONAL-mode |fin| limit [rad] at ``speed_kn``: linear, held at the ends."""
+    if speed_kn <= points[0].speed_kn or len(points) == 1:
+        return math.radians(points[0].limit_deg)
+    for a, b in itertools.pairwise(points):
+        if speed_kn <= b.speed_kn:
+            w = (speed_kn - a.speed_kn) / (b.speed_kn - a.speed_kn)
+            return math.radians(a.limit_deg + w * (b.limit_deg - a.limit_deg))
+    return math.radians(points[-1].limit_deg)
+
+
+def supervision_limits(cfg: ServiceConfig, cycle_time_s: Callable[[str], float]) -> Limits:
+    """Supervisor thresholds in SI; timeouts are k × the DBC cycle time of each frame."""
+    s = cfg.supervision
+    k = s.sensor_timeout_cycles
+    h = s.hpu
+    return Limits(
+        fin_timeout_s=k * cycle_time_s("FinAngleSensor"),
+        swash_timeout_s=k * cycle_time_s("SwashAngleSensor"),
+        hpu_timeout_s=k * cycle_time_s("HpuStatus"),
+        startup_grace_s=s.startup_grace_s,
+        e2e_trip_consecutive=s.e2e_trip_consecutive,
+        fin_range_rad=math.radians(s.fin_range_deg),
+        fin_rate_limit_rad_s=math.radians(s.fin_rate_limit_deg_s),
+        fin_sample_period_s=cycle_time_s("FinAngleSensor"),
+        out_of_range_consecutive=s.out_of_range_consecutive,
+        over_travel_rad=math.radians(s.over_travel_deg),
+        follow_up_band_rad=math.radians(s.follow_up.band_deg),
+        follow_up_warning_s=s.follow_up.warning_s,
+        follow_up_trip_s=s.follow_up.trip_s,
+        pressure_warning_pa=h.pressure_warning_mpa * 1e6,
+        pressure_trip_pa=h.pressure_trip_mpa * 1e6,
+        charge_warning_pa=h.charge_warning_mpa * 1e6,
+        charge_trip_pa=h.charge_trip_mpa * 1e6,
+        oil_temp_warning_c=h.oil_temperature_warning_c,
+        oil_temp_trip_c=h.oil_temperature_trip_c,
+        oil_level_warning=h.oil_level_warning_pct / 100.0,
+        oil_level_trip=h.oil_level_trip_pct / 100.0,
+        solver_trip_streak=s.solver_trip_streak,
+        overrun_trip_streak=s.overrun_trip_streak,
+        bus_trip_s=s.bus_trip_s,
+    )

@@ -1,0 +1,128 @@
+"""Service configuration: defaults, overrides, and errors that name the dotted key."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from fincontroller.service_config import (
+    controller_config,
+    load_service_config,
+    speed_limit_rad,
+    supervision_limits,
+)
+from fincontroller.settings import ConfigError
+
+REPO = Path(__file__).resolve().parents[2]
+MINIMAL = "can: {interface: virtual, channel: t}\nservice: {socket: /tmp/fc-test.sock}\n"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "svc.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_minimal_file_gets_defaults(tmp_path: Path) -> None:
+    cfg = load_service_config(write(tmp_path, MINIMAL))
+    assert cfg.can.interface == "virtual" and cfg.can.bitrate == 1_000_000
+    assert cfg.loop.rate_hz == 1000 and cfg.fin_decimation == 5
+    assert cfg.supervision.startup_grace_s == 1.0
+    assert cfg.controller.name == "pid1"
+
+
+def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
+    cfg = load_service_config(
+        write(tmp_path, MINIMAL),
+        ["realtime.mlockall=true", "loop.fin_rate_hz=100", "can.channel=other"],
+    )
+    assert cfg.realtime.mlockall is True
+    assert cfg.fin_decimation == 10
+    assert cfg.can.channel == "other"
+
+
+@pytest.mark.parametrize(
+    ("text", "overrides", "needle"),
+    [
+        ("service: {socket: /x}\n", [], "can.interface: required key is missing"),
+        ("can: {interface: virtual}\nservice: {socket: /x}\n", [], "can.channel: required"),
+        ("can: {interface: virtual, channel: t}\n", [], "service.socket: required"),
+        (MINIMAL, ["can.interface=udp_multicast"], "can.interface: expected one of"),
+        (MINIMAL, ["loop.rate_hz=fast"], "loop.rate_hz: expected an integer"),
+        (MINIMAL, ["loop.rate_hz=50"], "loop.rate_hz: 50 is outside the range [100, 5000]"),
+        (MINIMAL, ["loop.fin_rate_hz=300"], "loop.fin_rate_hz: 300 must divide"),
+        (MINIMAL, ["realtime.sched_fifo_priority=120"], "realtime.sched_fifo_priority: 120"),
+        (MINIMAL, ["supervision.startup_grace_s=-1"], "supervision.startup_grace_s"),
+        (MINIMAL, ["supervision.sensor_timeout_cycles=5"], "supervision.sensor_timeout_cycles"),
+        (MINIMAL, ["supervision.hpu.charge_trip_mpa=2.0"], "supervision.hpu.charge_trip_mpa"),
+        (MINIMAL, ["supervision.follow_up.trip_s=0.5"], "supervision.follow_up.trip_s"),
+        (MINIMAL, ["controller.name=lqr"], "controller.name: expected one of"),
+        (MINIMAL, ["controller.config=/nonexistent.yaml"], "controller.config: no such file"),
+        (MINIMAL, ["service.watchdog=maybe"], "service.watchdog: expected true or false"),
+        (MINIMAL, ["service.nonsense=1"], "service.nonsense: unknown key"),
+        (MINIMAL + "bogus: 1\n", [], "bogus: unknown key"),
+        (MINIMAL, ["realtime.cpu_affinity=[-1]"], "realtime.cpu_affinity[0]"),
+        (
+            MINIMAL
+            + "modes:\n  conventional_speed_limit:\n"
+            + "    - {speed_kn: 10, limit_deg: 20}\n    - {speed_kn: 5, limit_deg: 10}\n",
+            [],
+            "modes.conventional_speed_limit[1].speed_kn: speeds must increase",
+        ),
+        (
+            MINIMAL + "modes:\n  conventional_speed_limit:\n    - {speed_kn: 10, limit_deg: 50}\n",
+            [],
+            "modes.conventional_speed_limit[0].limit_deg: 50.0 is outside the range [0, 43]",
+        ),
+    ],
+)
+def test_errors_name_the_key(tmp_path: Path, text: str, overrides: list[str], needle: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_service_config(write(tmp_path, text), overrides)
+    assert needle in str(err.value)
+
+
+def test_controller_config_follows_loop_rates(tmp_path: Path) -> None:
+    cfg = load_service_config(
+        write(tmp_path, MINIMAL), ["loop.rate_hz=2000", "loop.fin_rate_hz=100"]
+    )
+    ccfg = controller_config(cfg)
+    assert ccfg.base_tick_s == pytest.approx(0.0005)
+    assert ccfg.fin_loop_period_s == pytest.approx(0.01)
+
+
+def test_controller_overrides_errors_are_prefixed(tmp_path: Path) -> None:
+    cfg = load_service_config(
+        write(tmp_path, MINIMAL + "controller: {overrides: ['swash_limit_deg=99']}\n")
+    )
+    with pytest.raises(ConfigError, match=r"controller: swash_limit_deg: 99"):
+        controller_config(cfg)
+
+
+def test_speed_limit_interpolates_and_holds(tmp_path: Path) -> None:
+    cfg = load_service_config(write(tmp_path, MINIMAL))
+    pts = cfg.modes.conventional_speed_limit
+    assert math.degrees(speed_limit_rad(pts, 0.0)) == pytest.approx(30.0)
+    assert math.degrees(speed_limit_rad(pts, 16.0)) == pytest.approx(26.0)
+    assert math.degrees(speed_limit_rad(pts, 99.0)) == pytest.approx(8.0)
+
+
+def test_limits_are_si_and_use_dbc_cycle_times(tmp_path: Path) -> None:
+    cfg = load_service_config(write(tmp_path, MINIMAL))
+    cycles = {"FinAngleSensor": 0.001, "SwashAngleSensor": 0.001, "HpuStatus": 0.01}
+    lim = supervision_limits(cfg, cycles.__getitem__)
+    assert lim.fin_timeout_s == pytest.approx(0.002) and lim.hpu_timeout_s == pytest.approx(0.02)
+    assert lim.pressure_trip_pa == pytest.approx(15.5e6)
+    assert lim.oil_level_warning == pytest.approx(0.30)
+    assert lim.over_travel_rad == pytest.approx(math.radians(44.0))
+
+
+@pytest.mark.parametrize("name", ["fincontroller.yaml", "dev.yaml"])
+def test_shipped_configs_load(name: str) -> None:
+    path = REPO / "deploy" / name
+    if not path.exists():
+        pytest.skip(f"{path} not written yet")
+    cfg = load_service_config(path)
+    controller_config(cfg)

@@ -18,5 +18,5 @@ pid_reading:
   output_unit_swash_deg: 3.0
 
 pid_presets:
-  pid1: {kp: 0.5409, ki: 1.7892, kd: 0.00228, beta: 0.9, integral_limit: 1.0}
-  pid2: {kp: 0.708, ki: 1.2097, kd: 0.00345, beta: 0.9, integral_limit: 1.0}
+  pid1: {kp: 0.5409, ki: 1.7892, kd: 0.00228, beta: 0.9, integral_limit: 0.2}
+  pid2: {kp: 0.708, ki: 1.2097, kd: 0.00345, beta: 0.9, integral_limit: 0.2}

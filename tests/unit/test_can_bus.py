@@ -1,0 +1,365 @@
+"""CAN transports: virtual (in-process), serial over a socat pty pair, socketcan if present."""
+
+from __future__ import annotations
+
+import errno
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+
+from fincontroller.can.bus import BusConfig, ManagedBus, filter_ids, open_bus
+from fincontroller.can.codec import LOOP_INPUTS, Codec
+from fincontroller.can.ptypair import SocatError, SocatPtyPair, socat_available
+from fincontroller.settings import ConfigError, from_mapping
+
+needs_socat = pytest.mark.skipif(
+    not socat_available(), reason="socat not installed: serial transport over a pty pair untested"
+)
+
+
+def _virtual(**kw) -> BusConfig:
+    return BusConfig(interface="virtual", channel=f"test-{uuid.uuid4().hex}", **kw)
+
+
+def _fin(codec: Codec, angle: float) -> can.Message:
+    return codec.encode("FinAngleSensor", {"FinAngle": angle})
+
+
+def _status(codec: Codec) -> can.Message:
+    return codec.encode(
+        "ControllerStatus",
+        {
+            "Mode": 1,
+            "Authority": 1,
+            "FinAngle": 0.0,
+            "PlannedReference": 0.0,
+            "SwashCommand": 0.0,
+            "ActiveFaults": 0,
+        },
+    )
+
+
+def _wait_drain(bus: ManagedBus, n: int, timeout_s: float = 2.0) -> list[can.Message]:
+    """Collect ``n`` frames from a cross-process transport (polling, not blocking)."""
+    got: list[can.Message] = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < deadline:
+        got.extend(bus.drain(n - len(got)))
+        if len(got) < n:
+            time.sleep(0.001)
+    return got
+
+
+# --- configuration --------------------------------------------------------------------------
+
+
+def test_config_from_mapping_names_the_key() -> None:
+    cfg = from_mapping(BusConfig, {"interface": "serial", "channel": "/dev/pts/9"}, "can")
+    assert cfg.interface == "serial" and cfg.bitrate == 1_000_000
+    with pytest.raises(ConfigError, match=r"can\.interface"):
+        from_mapping(BusConfig, {"interface": "udp_multicast"}, "can")
+    with pytest.raises(ConfigError, match=r"can\.bitrate"):
+        from_mapping(BusConfig, {"bitrate": 2_000_000}, "can")
+    with pytest.raises(ConfigError, match=r"can\.filters\[0\]"):
+        from_mapping(BusConfig, {"filters": ["x"]}, "can")
+    with pytest.raises(ConfigError, match="11-bit"):
+        from_mapping(BusConfig, {"filters": [0x800]}, "can")
+    assert from_mapping(BusConfig, {"filters": [16, 0x11]}, "can").filters == (16, 17)
+
+
+def test_filter_ids_from_dbc_names_and_config() -> None:
+    codec = Codec()
+    assert filter_ids(BusConfig()) is None
+    ids = filter_ids(BusConfig(filters=(0x700,)), LOOP_INPUTS, codec)
+    assert ids == frozenset({0x700, *codec.frame_ids(LOOP_INPUTS)})
+
+
+# --- virtual ------------------------------------------------------------------------------
+
+
+def test_virtual_send_receive_and_nonblocking_drain() -> None:
+    codec = Codec()
+    cfg = _virtual()
+    with ManagedBus(cfg) as tx, ManagedBus(cfg) as rx:
+        assert tx.healthy and rx.healthy
+        assert rx.recv_nowait() is None  # nothing pending: returns at once
+        assert rx.drain(8) == []
+        for i in range(5):
+            assert tx.send(_fin(codec, float(i)))
+        first = rx.drain(3)
+        rest = rx.drain(8)
+        angles = [codec.decode(m)[1]["FinAngle"] for m in first + rest]
+        assert len(first) == 3 and angles == [0.0, 1.0, 2.0, 3.0, 4.0]
+        buf: list[can.Message] = [_fin(codec, 9.0)]
+        assert rx.drain(4, into=buf) is buf and buf == []  # cleared, reused
+        assert tx.frames_sent == 5 and rx.frames_received == 5
+        assert tx.error_count == rx.error_count == 0
+
+
+def test_virtual_filters_from_receive_names() -> None:
+    codec = Codec()
+    cfg = _virtual()
+    with ManagedBus(cfg) as tx, ManagedBus(cfg, receive=LOOP_INPUTS, codec=codec) as rx:
+        for _ in range(3):
+            tx.send(_status(codec))  # not a loop input
+        tx.send(_fin(codec, 5.0))
+        tx.send(_status(codec))
+        got = rx.drain(8)
+        assert [codec.decode(m)[0] for m in got] == ["FinAngleSensor"]
+        assert rx.frames_filtered == 4
+
+
+def test_open_bus_sets_python_can_filters() -> None:
+    codec = Codec()
+    cfg = _virtual()
+    raw_rx = open_bus(cfg, receive=["SwashAngleSensor"], codec=codec)
+    raw_tx = open_bus(cfg)
+    try:
+        raw_tx.send(_fin(codec, 1.0))
+        raw_tx.send(codec.encode("SwashAngleSensor", {"SwashAngle": 2.0}))
+        msg = raw_rx.recv(timeout=1.0)
+        assert msg is not None and codec.decode(msg)[0] == "SwashAngleSensor"
+    finally:
+        raw_rx.shutdown()
+        raw_tx.shutdown()
+
+
+def test_receive_own_messages() -> None:
+    codec = Codec()
+    with ManagedBus(_virtual(receive_own_messages=True)) as bus:
+        bus.send(_fin(codec, 3.0))
+        assert codec.decode(bus.drain(2)[0])[1]["FinAngle"] == 3.0
+
+
+# --- error handling with a scripted bus --------------------------------------------------------
+
+
+class _ScriptedBus(can.BusABC):
+    """A bus whose send/recv raise the queued exceptions, then succeed."""
+
+    def __init__(self, send_errors=(), recv_errors=()) -> None:
+        super().__init__(channel="scripted")
+        self.send_errors = list(send_errors)
+        self.recv_errors = list(recv_errors)
+        self.sent: list[can.Message] = []
+        self.closed = False
+
+    def send(self, msg, timeout=None) -> None:
+        if self.send_errors:
+            raise self.send_errors.pop(0)
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout):
+        if self.recv_errors:
+            raise self.recv_errors.pop(0)
+        return None, False
+
+    def shutdown(self) -> None:
+        self.closed = True
+        super().shutdown()
+
+
+def test_transient_errors_are_counted_then_the_bus_goes_down() -> None:
+    codec = Codec()
+    scripted = _ScriptedBus(send_errors=[can.CanOperationError("arbitration lost")] * 3)
+    bus = ManagedBus(BusConfig(max_consecutive_errors=3), opener=lambda cfg: scripted)
+    msg = _fin(codec, 0.0)
+    assert not bus.send(msg) and bus.healthy  # one bad send: counted, still up
+    assert not bus.send(msg) and bus.healthy
+    assert not bus.send(msg) and not bus.healthy  # third in a row: down
+    assert scripted.closed and bus.error_count == 3 and bus.send_failures == 3
+    assert not bus.send(msg) and bus.send_failures == 4  # down: refused, not raised
+    assert bus.recv_nowait() is None and bus.drain(5) == []
+
+
+def test_success_resets_the_consecutive_count_and_enobufs_is_transient() -> None:
+    codec = Codec()
+    full = OSError(errno.ENOBUFS, "No buffer space available")
+    timeout = can.CanTimeoutError("tx")
+    scripted = _ScriptedBus(send_errors=[full, full])
+    bus = ManagedBus(BusConfig(max_consecutive_errors=3), opener=lambda cfg: scripted)
+    msg = _fin(codec, 0.0)
+    assert not bus.send(msg) and not bus.send(msg)
+    assert bus.healthy  # a full transmit queue is not a vanished bus
+    assert bus.send(msg) and len(scripted.sent) == 1  # success: the streak restarts
+    scripted.send_errors = [timeout, timeout]
+    assert not bus.send(msg) and not bus.send(msg) and bus.healthy
+    scripted.send_errors = [full]
+    assert not bus.send(msg) and not bus.healthy  # third failure in a row: down
+    assert bus.error_count == 5 and bus.send_failures == 5
+
+
+def test_vanished_device_goes_down_at_once_and_reconnect_backs_off() -> None:
+    codec = Codec()
+    opened: list[_ScriptedBus] = []
+    failures = [OSError(errno.ENODEV, "No such device")] * 3
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        if opened and failures:
+            raise failures.pop(0)
+        b = _ScriptedBus(recv_errors=[can.CanOperationError("read")] if not opened else [])
+        opened.append(b)
+        return b
+
+    cfg = BusConfig(reconnect_initial_s=0.1, reconnect_max_s=0.25)
+    bus = ManagedBus(cfg, opener=opener)
+    assert bus.healthy
+    # a read error caused by an OSError: the device is gone
+    opened[0].recv_errors = [can.CanOperationError("read")]
+    opened[0].recv_errors[0].__cause__ = OSError(errno.EIO, "Input/output error")
+    assert bus.recv_nowait() is None and not bus.healthy and opened[0].closed
+    assert not bus.reconnect(10.0)  # attempt 1 fails; next no earlier than 10.1
+    assert bus.next_attempt_s == pytest.approx(10.1)
+    assert not bus.reconnect(10.05)  # backoff not expired: no attempt made
+    assert bus.open_failures == 1
+    assert not bus.reconnect(10.1)  # attempt 2 fails; delay 0.2
+    assert bus.next_attempt_s == pytest.approx(10.3)
+    assert not bus.reconnect(10.3)  # attempt 3 fails; delay capped at 0.25
+    assert bus.next_attempt_s == pytest.approx(10.55)
+    assert bus.reconnect(10.55) and bus.healthy  # attempt 4 succeeds
+    assert bus.reconnects == 1 and bus.open_failures == 3
+    assert bus.send(_fin(codec, 1.0)) and len(opened[-1].sent) == 1
+
+
+def test_open_failure_at_start_does_not_raise() -> None:
+    def opener(cfg: BusConfig) -> can.BusABC:
+        raise can.CanInitializationError("no such interface")
+
+    bus = ManagedBus(BusConfig(), opener=opener)
+    assert not bus.healthy and bus.open_failures == 1 and "no such interface" in bus.last_error
+    assert bus.send(can.Message(arbitration_id=1, data=b"", is_extended_id=False)) is False
+    assert bus.stats()["healthy"] is False
+
+
+# --- serial over socat -------------------------------------------------------------------------
+
+
+@pytest.fixture
+def pty_pair(tmp_path: Path):
+    pair = SocatPtyPair(links=(tmp_path / "a", tmp_path / "b"))
+    pair.start()
+    yield pair
+    pair.stop()
+
+
+def _serial(path: str, **kw) -> BusConfig:
+    return BusConfig(interface="serial", channel=path, **kw)
+
+
+@needs_socat
+def test_serial_over_socat_both_directions(pty_pair: SocatPtyPair) -> None:
+    codec = Codec()
+    assert pty_pair.alive and Path(pty_pair.a).exists() and pty_pair.ptys is not None
+    with (
+        ManagedBus(_serial(pty_pair.a)) as a,
+        ManagedBus(_serial(pty_pair.b), receive=LOOP_INPUTS, codec=codec) as b,
+    ):
+        assert a.healthy and b.healthy
+        assert b.drain(4) == []  # nothing pending: does not wait
+        a.send(_status(codec))  # filtered out on b
+        for i in range(10):
+            assert a.send(_fin(codec, i * 0.5))
+        got = _wait_drain(b, 10)
+        assert [codec.decode(m)[1]["FinAngle"] for m in got] == [i * 0.5 for i in range(10)]
+        b.send(codec.encoder("ValveCommand").pack(1, -2.5))
+        back = _wait_drain(a, 1)
+        assert codec.decode(back[0]) == (
+            "ValveCommand",
+            {"AliveCounter": 0, "ValveEnable": 1, "ValveCurrent": -2.5},
+        )
+        assert b.frames_filtered == 1 and a.error_count == b.error_count == 0
+
+
+@needs_socat
+def test_serial_across_processes(pty_pair: SocatPtyPair) -> None:
+    codec = Codec()
+    child = (
+        "import sys\n"
+        "from fincontroller.can.bus import BusConfig, ManagedBus\n"
+        "from fincontroller.can.codec import Codec\n"
+        "c = Codec()\n"
+        "bus = ManagedBus(BusConfig(interface='serial', channel=sys.argv[1]))\n"
+        "ok = all(bus.send(c.encode('SwashAngleSensor', {'SwashAngle': i / 4})) "
+        "for i in range(20))\n"
+        "bus.close()\n"
+        "sys.exit(0 if ok else 1)\n"
+    )
+    with ManagedBus(_serial(pty_pair.b)) as rx:
+        proc = subprocess.run(
+            [sys.executable, "-c", child, pty_pair.a], timeout=30, capture_output=True
+        )
+        assert proc.returncode == 0, proc.stderr.decode()
+        got = _wait_drain(rx, 20)
+    assert [codec.decode(m)[1]["SwashAngle"] for m in got] == [i / 4 for i in range(20)]
+
+
+@needs_socat
+def test_serial_vanished_bus_then_reconnect(pty_pair: SocatPtyPair) -> None:
+    codec = Codec()
+    a = ManagedBus(_serial(pty_pair.a), receive=LOOP_INPUTS, codec=codec)
+    b = ManagedBus(_serial(pty_pair.b), receive=LOOP_INPUTS, codec=codec)
+    try:
+        assert a.send(_fin(codec, 1.0)) and len(_wait_drain(b, 1)) == 1
+        pty_pair.kill()  # the "cable" is cut abruptly
+        # neither side raises; both notice the loss within a few calls
+        deadline = time.monotonic() + 2.0
+        while (a.healthy or b.healthy) and time.monotonic() < deadline:
+            a.send(_fin(codec, 2.0))
+            b.drain(4)
+            time.sleep(0.001)
+        assert not a.healthy and not b.healthy
+        assert a.error_count >= 1 and b.error_count >= 1 and a.last_error
+        assert a.reconnect(100.0) is False  # nothing to open while socat is gone
+        assert b.reconnect(100.0) is False
+        pty_pair.start()  # same link names, new ptys
+        assert a.reconnect(100.0 + 10.0) and b.reconnect(100.0 + 10.0)
+        assert a.reconnects == 1 and b.reconnects == 1
+        assert a.send(_fin(codec, 3.0))
+        got = _wait_drain(b, 1)
+        assert codec.decode(got[0])[1]["FinAngle"] == 3.0
+    finally:
+        a.close()
+        b.close()
+
+
+@needs_socat
+def test_socat_pair_without_links_reports_ptys() -> None:
+    with SocatPtyPair() as pair:
+        assert pair.a.startswith("/dev/") and pair.b.startswith("/dev/") and pair.a != pair.b
+        assert os.path.exists(pair.a) and pair.pid is not None
+    assert not pair.alive
+
+
+def test_socat_missing_is_a_clear_error() -> None:
+    with pytest.raises(SocatError, match="not found"):
+        SocatPtyPair(socat="socat-does-not-exist-here").start()
+
+
+# --- socketcan -------------------------------------------------------------------------------
+
+
+def test_socketcan_vcan0_if_the_kernel_has_it() -> None:
+    if not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("no vcan0 interface (kernel without CONFIG_CAN/vcan, or not set up)")
+    codec = Codec()
+    cfg = BusConfig(interface="socketcan", channel="vcan0", receive_own_messages=False)
+    try:
+        a, b = ManagedBus(cfg), ManagedBus(cfg, receive=LOOP_INPUTS, codec=codec)
+    except OSError as exc:  # pragma: no cover - depends on the machine
+        pytest.skip(f"cannot open vcan0: {exc}")
+    try:
+        if not (a.healthy and b.healthy):
+            pytest.skip(f"cannot open vcan0: {a.last_error or b.last_error}")
+        a.send(_status(codec))
+        a.send(_fin(codec, 4.0))
+        got = _wait_drain(b, 1)
+        assert codec.decode(got[0])[1]["FinAngle"] == 4.0
+    finally:
+        a.close()
+        b.close()

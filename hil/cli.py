@@ -1,6 +1,7 @@
 """``fin-hil``: the plant simulator's command line.
 
-fin-hil sim SCENARIO --controller NAME [--plant-set K=V]… [--noise-deg S] [--seed N] [--json] [--plot PNG]
+fin-hil sim SCENARIO --controller NAME [--plant-set K=V]… [--noise-deg S] [--seed N]
+                [--json] [--plot PNG]
 fin-hil table2 [--json] [--plot-dir DIR]
 fin-hil bound --from DEG --to DEG [--plant-set K=V]… [--json]
 """

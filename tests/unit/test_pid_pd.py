@@ -1,0 +1,124 @@
+"""Fin PID (eq. 42) and swashplate PD (eq. 39): anti-windup, incomplete derivative, limits."""
+
+import math
+
+import pytest
+
+from fincontroller.control.config import DEG
+from fincontroller.control.fin import FinServo
+from fincontroller.control.pid import FinPid, PidGains
+from fincontroller.control.registry import build_fin_servo
+from fincontroller.control.swashplate import SwashPdGains, SwashplatePD
+from fincontroller.controller_config import load_controller_config
+
+
+def pid(kp=1.0, ki=0.0, kd=0.0, beta=0.5, il=1.0, limit=10.0):
+    gains = PidGains(kp, ki, kd, beta, il, error_unit_rad=1.0, output_unit_rad=1.0)
+    return FinPid("t", gains, ts_s=0.01, swash_limit_rad=limit)
+
+
+def test_pid_integral_is_clamped_and_unwinds_at_once():
+    c = pid(kp=0.0, ki=1.0, il=0.05)
+    c.reset(0.0, 0.0)
+    for _ in range(1000):  # e = 1 for 10 s: the raw sum would be 10
+        c.step(1.0, 0.0, 0.0)
+    assert c.integral_rad_s == pytest.approx(0.05)
+    u = c.step(-1.0, 0.0, 0.0)  # error reverses: the integral leaves the clamp immediately
+    assert c.integral_rad_s == pytest.approx(0.04)
+    assert u == pytest.approx(0.04)
+
+
+def test_pid_incomplete_derivative_decays_by_beta():
+    c = pid(kp=0.0, ki=0.0, kd=0.1, beta=0.5)
+    c.reset(0.0, 0.0)
+    u0 = c.step(0.2, 0.0, 0.0)  # error steps 0 → 0.2
+    assert u0 == pytest.approx(0.1 * 0.5 * 0.2 / 0.01)
+    u1 = c.step(0.2, 0.0, 0.0)
+    u2 = c.step(0.2, 0.0, 0.0)
+    assert u1 == pytest.approx(0.5 * u0)
+    assert u2 == pytest.approx(0.25 * u0)
+
+
+def test_pid_output_is_limited_to_the_swashplate_range():
+    c = pid(kp=100.0, limit=30 * DEG)
+    c.reset(0.0, 0.0)
+    assert c.step(1.0, 0.0, 0.0) == pytest.approx(30 * DEG)
+    assert c.step(-1.0, 0.0, 0.0) == pytest.approx(-30 * DEG)
+
+
+def test_pid_gain_reading_converts_paper_units_to_si():
+    cfg = load_controller_config()
+    servo = build_fin_servo("pid1", cfg)
+    law = servo.law
+    # e = 1° of fin error → u = K_fp volts → 3° of swashplate per volt.
+    law.reset(0.0, 0.0)
+    u = law.step(1 * DEG, 0.0, 0.0)
+    p = law.gains
+    expected_p = 0.5409 * 3 * DEG
+    expected_i = 1.7892 * 3 * DEG * 0.005
+    expected_d = 0.00228 * 3 * DEG * (1 - 0.9) / 0.005
+    assert p.kp == 0.5409
+    assert u == pytest.approx(expected_p + expected_i + expected_d, rel=1e-9)
+
+
+def test_pd_proportional_and_incomplete_derivative():
+    pd = SwashplatePD(SwashPdGains(1.0, 0.01, 0.5, 0.001, current_limit_a=100.0))
+    pd.reset()
+    u0 = pd.step(0.1, 0.0)
+    assert u0 == pytest.approx(0.1 + 0.01 * 0.5 * 0.1 / 0.001)
+    u1 = pd.step(0.1, 0.0)
+    assert u1 - 0.1 == pytest.approx(0.5 * (u0 - 0.1))
+
+
+def test_pd_output_clipped_to_rated_current():
+    pd = SwashplatePD(SwashPdGains(1.0, 0.0, 0.0, 0.001, current_limit_a=0.01))
+    assert pd.step(1.0, 0.0) == 0.01
+    assert pd.step(-1.0, 0.0) == -0.01
+
+
+def test_bad_beta_is_refused():
+    with pytest.raises(ValueError):
+        SwashplatePD(SwashPdGains(1.0, 0.0, 1.0, 0.001, 0.01))
+    with pytest.raises(ValueError):
+        pid(beta=1.0)
+
+
+def test_fin_servo_runs_law_every_fifth_tick():
+    cfg = load_controller_config()
+    inner = build_fin_servo("pid1", cfg)
+    calls = []
+
+    class CountingLaw:
+        name, ts_s, telemetry = "count", inner.law.ts_s, inner.law.telemetry
+
+        def reset(self, fin, swash):
+            inner.law.reset(fin, swash)
+
+        def step(self, *a):
+            calls.append(a)
+            return inner.law.step(*a)
+
+    servo = FinServo(CountingLaw(), inner.pd)
+    assert servo.decimation == 5
+    servo.reset(0.0, 0.0)
+    for _ in range(20):
+        servo.tick(0.1, 0.0, 0.0)
+    assert len(calls) == 4
+
+
+def test_fin_servo_refuses_non_integer_rate_ratio():
+    cfg = load_controller_config(overrides=["fin_loop_period_s=0.0025", "base_tick_s=0.001"])
+    with pytest.raises(ValueError, match="whole multiple"):
+        build_fin_servo("pid1", cfg)
+
+
+def test_unknown_controller_name():
+    with pytest.raises(ValueError, match="unknown controller"):
+        build_fin_servo("lqr", load_controller_config())
+
+
+def test_servo_output_is_finite_for_normal_input():
+    servo = build_fin_servo("pid2", load_controller_config())
+    servo.reset(0.0, 0.0)
+    assert math.isfinite(servo.tick(0.5, 0.1, 0.0))
+    assert isinstance(servo, FinServo)

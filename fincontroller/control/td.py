@@ -1,0 +1,121 @@
+"""Tracking differentiator: Han's ``fhan`` (eq. 21) and the command planner (eq. 22).
+
+The planner turns the fin-angle command α_fr into a planned angle α*_fr and rate ω*_fr that
+reach it as fast as an acceleration bound r0 allows, without overshoot. Because the TD alone
+does not bound the velocity (its peak is ≈ √(r0·Δ)), the planned rate is clamped to what the
+pump can deliver. Rolling the planner forward with the command held gives the reference
+preview α*_fr(k … k+N_p) that the MPC tracks (eq. 26).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _sign(x: float) -> float:
+    """sign(x) with sign(0) = 0, as eq. 21 needs."""
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+def fhan(x1: float, x2: float, r0: float, h0: float) -> float:
+    """Han's time-optimal synthesis function u_h = fhan(z1, z2, r0, h0) (eq. 21).
+
+    ``x1`` is the position error z1 (planned − command), ``x2`` the rate z2, ``r0`` the
+    acceleration bound (|u_h| ≤ r0) and ``h0`` the filter step. Written exactly as eq. 21:
+    ``sign(y)`` in a2 and ``fsg(a, d)`` (not ``fsg(y, d)``) in the last line.
+    """
+    if not (r0 > 0.0 and h0 > 0.0):
+        raise ValueError("fhan needs r0 > 0 and h0 > 0 (d = r0·h0² must be positive)")
+    d = r0 * h0 * h0
+    a0 = h0 * x2
+    y = x1 + a0
+    a1 = math.sqrt(d * (d + 8.0 * abs(y)))
+    a2 = a0 + _sign(y) * (a1 - d) * 0.5
+    sy = (_sign(y + d) - _sign(y - d)) * 0.5
+    a = (a0 + y - a2) * sy + a2
+    sa = (_sign(a + d) - _sign(a - d)) * 0.5
+    sg = _sign(a)
+    return -r0 * (a / d - sg) * sa - r0 * sg
+
+
+class TrackingDifferentiator:
+    """Command planner of eq. 22 with the planned rate clamped to the pump's capability.
+
+    The rate clamp is ``rate_limit_rad_s`` at α* = 0; with ``kinematic`` the clamp grows as
+    1/cos α* (rocker y = R sin α: the same pump flow turns the fin faster at large angles),
+    capped at ``max_angle_rad``. ``h0`` is the fhan filter step (the paper uses h0 = Ts).
+    """
+
+    __slots__ = ("_cos_floor", "alpha", "h0", "kinematic", "omega", "r0", "rate_limit", "ts")
+
+    def __init__(
+        self,
+        r0: float,
+        ts: float,
+        rate_limit_rad_s: float,
+        *,
+        h0: float | None = None,
+        kinematic: bool = True,
+        max_angle_rad: float = math.radians(45.0),
+    ) -> None:
+        if r0 <= 0.0 or ts <= 0.0 or rate_limit_rad_s <= 0.0:
+            raise ValueError("r0, ts and the rate limit must be positive")
+        self.r0 = r0
+        self.ts = ts
+        self.h0 = ts if h0 is None else h0
+        if self.h0 <= 0.0:
+            raise ValueError("h0 must be positive")
+        self.rate_limit = rate_limit_rad_s
+        self.kinematic = kinematic
+        self._cos_floor = math.cos(min(abs(max_angle_rad), math.radians(80.0)))
+        self.alpha = 0.0
+        self.omega = 0.0
+
+    def reset(self, alpha_rad: float, omega_rad_s: float = 0.0) -> None:
+        self.alpha = alpha_rad
+        self.omega = omega_rad_s
+
+    def rate_limit_at(self, alpha: float) -> float:
+        """The planned-rate clamp at planned angle ``alpha`` [rad/s]."""
+        if not self.kinematic:
+            return self.rate_limit
+        c = math.cos(alpha)
+        return self.rate_limit / (c if c > self._cos_floor else self._cos_floor)
+
+    def _advance(self, alpha: float, omega: float, command: float) -> tuple[float, float, float]:
+        fh = fhan(alpha - command, omega, self.r0, self.h0)
+        a_next = alpha + self.ts * omega
+        w_next = omega + self.ts * fh
+        lim = self.rate_limit_at(a_next)
+        if w_next > lim:
+            w_next = lim
+        elif w_next < -lim:
+            w_next = -lim
+        return a_next, w_next, (w_next - omega) / self.ts
+
+    def step(self, command_rad: float) -> float:
+        """Advance the planner one step (eq. 22); returns the planned acceleration used."""
+        self.alpha, self.omega, acc = self._advance(self.alpha, self.omega, command_rad)
+        return acc
+
+    def preview(
+        self, command_rad: float, alpha_out: np.ndarray, omega_out: np.ndarray, acc_out: np.ndarray
+    ) -> None:
+        """Roll the planner forward from its current state with the command held (eq. 26).
+
+        Fills ``alpha_out[j]``, ``omega_out[j]`` (j = 0 … n, j = 0 the current planned state)
+        and ``acc_out[j]`` = (ω*(j+1) − ω*(j))/Ts for j = 0 … n−1, where n + 1 is the length of
+        ``alpha_out``. The planner's own state is not changed.
+        """
+        a = self.alpha
+        w = self.omega
+        n = alpha_out.shape[0] - 1
+        alpha_out[0] = a
+        omega_out[0] = w
+        for j in range(n):
+            a, w, acc = self._advance(a, w, command_rad)
+            alpha_out[j + 1] = a
+            omega_out[j + 1] = w
+            acc_out[j] = acc

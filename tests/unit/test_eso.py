@@ -1,0 +1,109 @@
+"""fal (eq. 32) and the nonlinear ESO (eq. 30–31)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fincontroller.control.eso import NonlinearEso, fal, fal_exponents
+
+# nominal eq. 17 coefficients of the fin loop (see model.py)
+A2, A3, B = 1666.5, 2.2, 3487.9
+TS = 0.005
+
+
+@pytest.mark.parametrize("alpha", [0.25, 0.5, 0.85, 1.0])
+@pytest.mark.parametrize("delta", [1e-3, 0.1, 1.0, 7.0])
+def test_fal_continuous_at_delta(alpha, delta):
+    for s in (1.0, -1.0):
+        inside = fal(s * delta, alpha, delta)
+        just_out = fal(s * delta * (1 + 1e-12), alpha, delta)
+        assert inside == pytest.approx(s * delta**alpha, rel=1e-12)
+        assert just_out == pytest.approx(inside, rel=1e-9)
+
+
+def test_fal_branches_and_oddness():
+    assert fal(0.0, 0.5, 0.1) == 0.0
+    assert fal(0.05, 0.5, 0.1) == pytest.approx(0.05 / 0.1**0.5)
+    assert fal(4.0, 0.5, 0.1) == pytest.approx(2.0)
+    assert fal(-4.0, 0.5, 0.1) == pytest.approx(-2.0)
+    with pytest.raises(ValueError):
+        fal(1.0, 0.5, 0.0)
+
+
+def test_exponents():
+    assert fal_exponents(0.9) == pytest.approx((0.9, 0.8, 0.7, 0.6))
+
+
+def make_eso(**kw):
+    args = {"theta": 60.0, "k": (4.0, 6.0, 4.0, 1.0), "gamma": 0.95, "lam": 1.0, "ts": TS}
+    args.update(kw)
+    return NonlinearEso(A2, A3, B, **args)
+
+
+def test_error_matrix_is_theta_scaled_m_k():
+    eso = make_eso(lam=1.0, theta=50.0)
+    m = eso.error_matrix
+    # with a2 = a3 = 0 the polynomial is θ-scaled (s + 1)^4: the roots are −θ
+    m0 = m.copy()
+    m0[2, 1] = m0[2, 2] = 0.0
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(m0).real), -50.0, rtol=1e-3)
+    assert np.max(np.linalg.eigvals(m).real) < 0.0
+
+
+def test_refuses_unstable_gains():
+    with pytest.raises(ValueError):
+        make_eso(k=(4.0, -6.0, 4.0, 1.0))
+    with pytest.raises(ValueError):
+        make_eso(theta=1000.0)  # Euler step unstable at Ts = 5 ms
+
+
+def simulate_plant(eso, d_of_t, u_of_t, seconds, x0=(0.1, 0.0, 0.0), sub=50):
+    """Integrate ẋ3 = −a3x3 − a2x2 + b·u + d(t) finely (RK-free small Euler substeps)."""
+    x = np.array(x0, dtype=float)
+    h = TS / sub
+    n = round(seconds / TS)
+    err_d, err_x2 = np.empty(n), np.empty(n)
+    for k in range(n):
+        t = k * TS
+        u = u_of_t(t)
+        eso.update(x[0], u)
+        for i in range(sub):
+            ti = t + i * h
+            dx3 = -A3 * x[2] - A2 * x[1] + B * u + d_of_t(ti)
+            x = x + h * np.array([x[1], x[2], dx3])
+        err_d[k] = eso.d - d_of_t(t + TS)
+        err_x2[k] = eso.x2 - x[1]
+    return err_d, err_x2
+
+
+def u_profile(t):
+    # a swashplate move, then held: at steady state the Euler ESO has no discretisation error
+    return 0.05 * math.sin(3.0 * t) if t < 0.5 else 0.05 * math.sin(1.5)
+
+
+@pytest.mark.parametrize("gamma", [0.95, 1.0])
+def test_converges_to_constant_disturbance(gamma):
+    eso = make_eso(gamma=gamma)
+    eso.reset(0.1, 0.0)
+    d0 = 150.0  # rad/s³, ≈ 2.5° of swashplate equivalent
+    err_d, err_x2 = simulate_plant(eso, lambda t: d0, u_profile, 6.0)
+    tail = slice(-200, None)  # last second
+    assert np.max(np.abs(err_d[tail])) < 0.01 * d0
+    assert np.max(np.abs(err_x2[tail])) < 1e-3
+    assert abs(err_d[0]) > 0.5 * d0  # it really started wrong
+
+
+def test_tracks_ramp_disturbance_with_the_predicted_lag():
+    eso = make_eso(gamma=1.0)  # linear zone everywhere: compare with the analytic lag
+    eso.reset(0.1, 0.0)
+    slope = 100.0  # rad/s³ per s
+    err_d, _ = simulate_plant(eso, lambda t: slope * t, u_profile, 4.0)
+    # steady state of ε̇ = Mε + [0, 0, 0, ḋ]: ε = −M⁻¹[0, 0, 0, ḋ]; the ESO error in d is −ε4
+    eps = -np.linalg.solve(eso.error_matrix, np.array([0.0, 0.0, 0.0, slope]))
+    predicted = -eps[3]
+    tail = err_d[-100:]
+    assert abs(predicted) < 0.05 * slope * 4.0  # small compared with the disturbance itself
+    assert np.max(np.abs(tail - predicted)) < 0.05 * abs(predicted) + 0.5

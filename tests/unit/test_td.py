@@ -1,0 +1,112 @@
+"""fhan (eq. 21) and the command planner (eq. 22)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fincontroller.control.td import TrackingDifferentiator, fhan
+
+TS = 0.005
+
+
+def run_planner(td: TrackingDifferentiator, command: float, steps: int):
+    a, w, acc = [td.alpha], [td.omega], []
+    for _ in range(steps):
+        acc.append(td.step(command))
+        a.append(td.alpha)
+        w.append(td.omega)
+    return np.array(a), np.array(w), np.array(acc)
+
+
+@pytest.mark.parametrize("target", [0.7, -1.5, 0.01, 1e-4])
+@pytest.mark.parametrize("r0", [2.0, 14.0, 100.0])
+@pytest.mark.parametrize("h0_ts", [1.5, 2.0])
+def test_step_from_rest_no_overshoot_bounded_acceleration_finite_time(target, r0, h0_ts):
+    h0 = h0_ts * TS
+    td = TrackingDifferentiator(r0, TS, rate_limit_rad_s=1e6, h0=h0, kinematic=False)
+    steps = int(4.0 * math.sqrt(abs(target) / r0) / TS) + 400
+    a, w, acc = run_planner(td, target, steps)
+    # no overshoot: never beyond the target (sign-aware), tolerance at round-off level
+    over = (a - target) * math.copysign(1.0, target)
+    assert over.max() <= 1e-12 * max(1.0, abs(target))
+    # |acceleration| ≤ r0
+    assert np.max(np.abs(acc)) <= r0 * (1 + 1e-12)
+    # finite-time arrival: exactly at rest on the target after a finite number of steps
+    arrived = np.flatnonzero((np.abs(a - target) < 1e-12) & (np.abs(w) < 1e-12))
+    assert arrived.size > 0
+    first = arrived[0]
+    assert np.all(np.abs(a[first:] - target) < 1e-12)
+    t_opt = 2.0 * math.sqrt(abs(target) / r0)  # continuous time-optimal (bang-bang)
+    assert first * TS <= t_opt + 30 * h0
+    # and within 2 % of the step essentially as fast as the time-optimal profile
+    outside = np.flatnonzero(np.abs(a - target) > 0.02 * abs(target))
+    assert (outside[-1] + 1) * TS <= t_opt + 6 * h0
+
+
+@pytest.mark.parametrize("target", [0.7, -1.5, 0.01, 1e-4])
+@pytest.mark.parametrize("r0", [2.0, 14.0, 100.0])
+def test_h0_equal_ts_overshoots_by_less_than_d(target, r0):
+    """With h0 = Ts (the paper's choice) the explicit position update of eq. 22 can pass the
+    target in the last step, by less than d = r0·h0²; h0 ≥ 1.5·Ts removes it (test above)."""
+    td = TrackingDifferentiator(r0, TS, rate_limit_rad_s=1e6, h0=TS, kinematic=False)
+    a, _w, _ = run_planner(td, target, int(4.0 * math.sqrt(abs(target) / r0) / TS) + 200)
+    over = (a - target) * math.copysign(1.0, target)
+    assert over.max() < r0 * TS * TS
+    assert a[-1] == pytest.approx(target, abs=1e-12)
+
+
+def test_fhan_is_bounded_by_r0_and_odd():
+    rng = np.random.default_rng(1)
+    for x1, x2 in rng.normal(scale=[1.0, 3.0], size=(2000, 2)):
+        u = fhan(x1, x2, 10.0, 0.01)
+        assert abs(u) <= 10.0 * (1 + 1e-12)
+        assert fhan(-x1, -x2, 10.0, 0.01) == pytest.approx(-u, abs=1e-9)
+    assert fhan(0.0, 0.0, 10.0, 0.01) == 0.0
+
+
+def test_fhan_far_away_is_full_braking_or_acceleration():
+    # far below the target at rest: full acceleration towards it
+    assert fhan(-1.0, 0.0, 5.0, 0.005) == pytest.approx(5.0)
+    # at the target but moving fast towards +: brake at full
+    assert fhan(0.0, 2.0, 5.0, 0.005) == pytest.approx(-5.0)
+
+
+@pytest.mark.parametrize("bad", [(0.0, 0.01), (1.0, 0.0), (-1.0, 0.01)])
+def test_fhan_refuses_non_positive_d(bad):
+    with pytest.raises(ValueError):
+        fhan(0.1, 0.0, *bad)
+
+
+def test_rate_clamp_and_kinematic_scaling():
+    td = TrackingDifferentiator(50.0, TS, rate_limit_rad_s=1.0, kinematic=False)
+    _a, w, _ = run_planner(td, 1.4, 600)
+    assert np.max(np.abs(w)) <= 1.0 + 1e-12
+    assert np.max(w) == pytest.approx(1.0)
+    tdk = TrackingDifferentiator(50.0, TS, rate_limit_rad_s=1.0, h0=1.5 * TS, kinematic=True)
+    a, w, _ = run_planner(tdk, 0.75, 600)
+    lim = 1.0 / np.cos(a)
+    assert np.all(np.abs(w) <= lim + 1e-12)
+    assert np.max(w) > 1.2  # uses the faster rate available at large angles
+    over = a - 0.75
+    assert over.max() <= 1e-12
+    assert a[-1] == pytest.approx(0.75, abs=1e-12)
+
+
+def test_preview_equals_rolling_the_planner_and_leaves_state():
+    td = TrackingDifferentiator(14.0, TS, rate_limit_rad_s=1.1)
+    for _ in range(30):
+        td.step(0.6)
+    n = 20
+    alpha = np.zeros(n + 1)
+    omega = np.zeros(n + 1)
+    acc = np.zeros(n)
+    state = (td.alpha, td.omega)
+    td.preview(0.6, alpha, omega, acc)
+    assert (td.alpha, td.omega) == state
+    a, w, ac = run_planner(td, 0.6, n)
+    np.testing.assert_array_equal(alpha, a)
+    np.testing.assert_array_equal(omega, w)
+    np.testing.assert_array_equal(acc, ac)

@@ -16,6 +16,7 @@ SUBCOMMANDS = {
 BENCHMARKS = {
     "step": ("fincontroller.bench.step", "time the fin-loop step (TD + ESO + MPC + PD)"),
     "loop": ("fincontroller.bench.loop", "time the real-time loop against a virtual bus"),
+    "can": ("fincontroller.can.bench", "time the CAN codec (encode/decode, E2E) and bus calls"),
 }
 
 

@@ -126,7 +126,7 @@ class SignalLayout:
     minimum: float
     maximum: float
     unit: str
-    integer: bool  # scale and offset are integers: decoded values are ints
+    integer: bool  # scale 1 and an integer offset: decoded values are ints
     choices: Mapping[int, str]
 
     @property
@@ -177,7 +177,8 @@ def _compile(msg: cantools.database.Message) -> FrameLayout:
             raise ValueError(f"{msg.name}.{s.name}: only plain little-endian integer signals")
         if s.name in (CRC_SIGNAL, COUNTER_SIGNAL):
             continue
-        integer = isinstance(s.scale, int) and isinstance(s.offset, int)
+        # counts, flags, enumerations: unit scale, integer offset -> decoded as int
+        integer = s.scale == 1 and float(s.offset).is_integer()
         choices = {int(k): str(v) for k, v in (s.choices or {}).items()}
         out.append(
             SignalLayout(
@@ -185,8 +186,8 @@ def _compile(msg: cantools.database.Message) -> FrameLayout:
                 start=s.start,
                 length=s.length,
                 signed=s.is_signed,
-                scale=s.scale,
-                offset=s.offset,
+                scale=1 if integer else float(s.scale),
+                offset=int(s.offset) if integer else float(s.offset),
                 minimum=s.minimum if s.minimum is not None else -math.inf,
                 maximum=s.maximum if s.maximum is not None else math.inf,
                 unit=s.unit or "",

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fincontroller.can.bus import BusConfig
 from fincontroller.control.config import ControllerConfig
 from fincontroller.controller_config import load_controller_config
 from fincontroller.runtime.supervision import Limits
@@ -32,7 +33,7 @@ class CanSection:
     channel: str = bounded(doc="can0, vcan0, a virtual channel name or a serial device")
     bitrate: int = bounded(1_000_000, min=10_000, max=1_000_000)
     dbc: str | None = bounded(None, doc="DBC file; default: the packaged fin_ehss.dbc")
-    serial_baudrate: int = bounded(115_200, min=9600, max=4_000_000)
+    serial_baudrate: int = bounded(921_600, min=9600, max=12_000_000)
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,14 @@ def load_service_config(path: str | Path | None, overrides: Iterable[str] = ()) 
     return cfg
 
 
+def service_config_from(tree: dict[str, Any], overrides: Iterable[str] = ()) -> ServiceConfig:
+    """As :func:`load_service_config` from an in-memory tree merged over the defaults."""
+    full = apply_overrides(_merge(_defaults(ServiceConfig), tree), overrides)
+    cfg = from_mapping(ServiceConfig, full)
+    validate(cfg)
+    return cfg
+
+
 def validate(cfg: ServiceConfig) -> None:
     """Cross-field checks that a single field's range cannot express."""
     lp = cfg.loop
@@ -266,6 +275,17 @@ def controller_config(cfg: ServiceConfig) -> ControllerConfig:
             f"(available: {known})"
         )
     return ccfg
+
+
+def bus_config(cfg: ServiceConfig) -> BusConfig:
+    """The :class:`BusConfig` of the CAN section (the bus module's own defaults otherwise)."""
+    c = cfg.can
+    return BusConfig(
+        interface=c.interface,
+        channel=c.channel,
+        bitrate=c.bitrate,
+        serial_baudrate=c.serial_baudrate,
+    )
 
 
 def speed_limit_rad(points: list[SpeedLimitPoint], speed_kn: float) -> float:

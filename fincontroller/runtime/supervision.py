@@ -16,24 +16,10 @@ import enum
 import math
 from dataclasses import dataclass
 
-#: the 15 faults, in the order of the fault bits of the ControllerStatus/Diagnostics frames
-FAULT_NAMES: tuple[str, ...] = (
-    "fin_sensor_timeout",
-    "swash_sensor_timeout",
-    "fin_sensor_e2e",
-    "swash_sensor_e2e",
-    "fin_out_of_range",
-    "follow_up",
-    "over_travel",
-    "hpu_overpressure",
-    "charge_pressure_low",
-    "oil_temperature_high",
-    "oil_level_low",
-    "solver",
-    "overrun",
-    "non_finite",
-    "bus",
-)
+from fincontroller.faults import FAULT_BITS
+
+#: the 15 faults, in the order of the fault bits of ControllerStatus.ActiveFaults
+FAULT_NAMES: tuple[str, ...] = FAULT_BITS
 
 
 class Level(enum.IntEnum):
@@ -207,6 +193,7 @@ class Supervisor:
         self._fallbacks_seen = 0
         self.hpu_stale = False
         self.new_trip: FaultState | None = None  # the first fault that tripped this update
+        self.tripped_now: list[str] = []  # every fault that tripped this update
 
     # -- queries ----------------------------------------------------------------------------
     def trip_cause(self) -> str | None:
@@ -249,6 +236,7 @@ class Supervisor:
                 f.trips += 1
                 if not f.latched:
                     f.latched = True
+                    self.tripped_now.append(f.name)
                     if self.new_trip is None:
                         self.new_trip = f
         f.level = level
@@ -269,6 +257,8 @@ class Supervisor:
     def update(self, x: Inputs) -> FaultState | None:
         """Evaluate all faults; returns the first fault that newly tripped, else None."""
         self.new_trip = None
+        if self.tripped_now:
+            self.tripped_now.clear()
         lim = self.limits
         now = x.now_ns
         set_ = self._set

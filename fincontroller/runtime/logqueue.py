@@ -1,0 +1,69 @@
+"""Log events handed from the real-time thread to a non-real-time logging thread.
+
+The loop never formats or writes a log line: it appends ``(event, fields)`` to a bounded
+deque (an O(1), lock-free-under-the-GIL append; only rare events — mode changes, faults,
+refusals — are queued, never one per tick). A daemon thread drains the deque and hands the
+events to structlog. When the deque is full the oldest event is dropped and counted.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from collections.abc import Callable
+from typing import Any
+
+Sink = Callable[[str, dict[str, Any]], None]
+
+
+class LogQueue:
+    """Bounded event queue: ``put`` from the loop, ``drain``/``start`` on the other side."""
+
+    def __init__(self, maxlen: int = 4096) -> None:
+        self._q: collections.deque[tuple[str, dict[str, Any]]] = collections.deque(maxlen=maxlen)
+        self.maxlen = maxlen
+        self.put_count = 0
+        self.taken = 0
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    def put(self, event: str, fields: dict[str, Any]) -> None:
+        self.put_count += 1
+        self._q.append((event, fields))
+
+    @property
+    def dropped(self) -> int:
+        """Events lost because the queue was full when they were put."""
+        return self.put_count - self.taken - len(self._q)
+
+    def drain(self, sink: Sink) -> int:
+        """Pass every queued event to ``sink``; returns how many."""
+        n = 0
+        while True:
+            try:
+                event, fields = self._q.popleft()
+            except IndexError:
+                return n
+            self.taken += 1
+            n += 1
+            sink(event, fields)
+
+    def start(self, sink: Sink, period_s: float = 0.05) -> None:
+        """Drain into ``sink`` every ``period_s`` on a daemon thread until :meth:`stop`."""
+
+        def run() -> None:
+            while not self._stop.wait(period_s):
+                self.drain(sink)
+            self.drain(sink)
+
+        self._thread = threading.Thread(target=run, name="fin-log", daemon=True)
+        self._thread.start()
+
+    def stop(self, sink: Sink | None = None) -> None:
+        """Stop the thread after a final drain (into ``sink`` if no thread was started)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        elif sink is not None:
+            self.drain(sink)

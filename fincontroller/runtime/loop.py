@@ -1,0 +1,814 @@
+"""The real-time loop: absolute deadlines, one base tick = read → supervise → control → write.
+
+Each base tick (``loop.rate_hz``, 1 kHz by default) at an absolute deadline on the
+monotonic clock:
+
+1. drain the receive queue without blocking; decode only the loop's input frames (other
+   IDs cost one dict miss), check E2E (CRC/length in the codec, alive counter here) and keep
+   the newest valid sample of each signal;
+2. apply the operator's requests (queued by the control-socket thread) and the CCU's
+   edge-triggered mode/reset requests, at this tick boundary;
+3. in an active mode, run the fin servo (:meth:`FinServo.tick`: the fin law every
+   ``rate_hz / fin_rate_hz`` ticks, the swashplate PD every tick); else the valve is neutral;
+4. supervise (:class:`~fincontroller.runtime.supervision.Supervisor`); a new trip latches
+   FAULT and this same tick's valve command is neutral;
+5. send the valve command; status/diagnostics/heartbeat at their DBC cycle times;
+6. every ``service.status_period_s`` publish a status snapshot (seqlock, read by other
+   threads without stopping the loop).
+
+Lateness (tick start − deadline) and overruns (a tick finishing after the next deadline)
+are measured on the loop's clock. The clock is an object (``monotonic_ns``,
+``sleep_until``) so tests run the loop in lock-step with :class:`FakeClock`.
+Nothing here logs or formats text: events go through :class:`LogQueue`.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from array import array
+from typing import Any, Protocol
+
+import can
+
+from fincontroller.can.codec import LOOP_INPUTS, Codec, CounterMonitor, E2EError
+from fincontroller.control.fin import FinServo
+from fincontroller.faults import FAULT_BITS
+from fincontroller.runtime.logqueue import LogQueue
+from fincontroller.runtime.modes import (
+    ACTIVE_MODES,
+    Authority,
+    Conditions,
+    Decision,
+    Mode,
+    ModeMachine,
+    Source,
+)
+from fincontroller.runtime.supervision import Inputs, Level, Supervisor
+from fincontroller.service_config import ServiceConfig, speed_limit_rad, supervision_limits
+
+DEG = math.pi / 180.0
+MAX_FRAMES_PER_TICK = 64
+NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
+
+
+class Bus(Protocol):
+    """What the loop needs of a bus (:class:`fincontroller.can.bus.ManagedBus`)."""
+
+    healthy: bool
+
+    def drain(
+        self, max_frames: int, into: list[can.Message] | None = None
+    ) -> list[can.Message]: ...
+
+    def send(self, msg: can.Message) -> bool: ...
+
+
+class Clock(Protocol):
+    def monotonic_ns(self) -> int: ...
+
+    def sleep_until(self, deadline_ns: int) -> None: ...
+
+
+class RealClock:
+    """``time.monotonic_ns``; sleeps to ``spin_ns`` before a deadline, then busy-waits."""
+
+    def __init__(self, spin_ns: int = 150_000) -> None:
+        self.spin_ns = spin_ns
+        self.monotonic_ns = time.monotonic_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        now = time.monotonic_ns
+        remaining = deadline_ns - now()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        while now() < deadline_ns:
+            pass
+
+
+class FakeClock:
+    """Deterministic clock: ``sleep_until`` runs the hooks, then jumps to the deadline.
+
+    ``lag_ns`` is added to every wake-up (lateness); a hook ``f(deadline_ns)`` runs before
+    the jump, which is where a test's scripted sensor stream sends its frames.
+    """
+
+    def __init__(self, start_ns: int = 1_000_000_000) -> None:
+        self.now_ns = start_ns
+        self.lag_ns = 0
+        self.hooks: list[Any] = []
+
+    def monotonic_ns(self) -> int:
+        return self.now_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        for hook in self.hooks:
+            hook(deadline_ns)
+        self.now_ns = max(self.now_ns, deadline_ns) + self.lag_ns
+
+
+class Request:
+    """An operator request handed to the loop; the loop answers at a tick boundary."""
+
+    __slots__ = ("accepted", "done", "kind", "reason", "value")
+
+    def __init__(self, kind: str, value: Any = None) -> None:
+        self.kind = kind  # "mode" | "authority" | "setpoint" | "reset"
+        self.value = value
+        self.accepted = False
+        self.reason = ""
+        self.done = threading.Event()
+
+    def answer(self, d: Decision) -> None:
+        self.accepted = d.accepted
+        self.reason = d.reason
+        self.done.set()
+
+
+STATUS_FIELDS = (
+    "ticks",
+    "now_ns",
+    "mode",
+    "authority",
+    "fin_rad",
+    "swash_rad",
+    "command_rad",
+    "planned_rad",
+    "swash_setpoint_rad",
+    "valve_a",
+    "fault_bits",
+    "ship_speed_kn",
+    "ccu_command_rad",
+    "ccu_fresh",
+    "setpoint_rad",
+    "limit_rad",
+    "overruns",
+    "missed_ticks",
+    "fin_deadline_misses",
+    "ccu_ignored",
+    "refused",
+    "ccu_lost",
+    "e2e_errors",
+    "bus_healthy",
+    "stopping",
+)
+
+
+class StatusBoard:
+    """Latest loop state, written by the loop and read by other threads (seqlock)."""
+
+    __slots__ = ("seq", *STATUS_FIELDS)
+
+    def __init__(self) -> None:
+        self.seq = 0
+        for f in STATUS_FIELDS:
+            setattr(self, f, 0)
+
+    def read(self) -> dict[str, Any]:
+        """A consistent copy (retries while the loop is mid-write)."""
+        for _ in range(1000):
+            s1 = self.seq
+            if s1 & 1:
+                time.sleep(0)
+                continue
+            out = {f: getattr(self, f) for f in STATUS_FIELDS}
+            if self.seq == s1:
+                return out
+        raise RuntimeError("status board: no consistent read")
+
+
+class Ring:
+    """Fixed-size ring of int64 samples (ns); the loop writes, readers copy."""
+
+    __slots__ = ("buf", "count", "idx", "size")
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.buf = array("q", bytes(8 * size))
+        self.idx = 0
+        self.count = 0
+
+    def add(self, v: int) -> None:
+        i = self.idx
+        self.buf[i] = v
+        i += 1
+        self.idx = 0 if i == self.size else i
+        if self.count < self.size:
+            self.count += 1
+
+    def values(self) -> list[int]:
+        n = self.count
+        data = self.buf.tolist()
+        return data[:n] if n < self.size else data
+
+
+def percentiles_us(values: list[int]) -> dict[str, float | None]:
+    """p50/p99/max in µs of ns samples (nearest-rank)."""
+    if not values:
+        return {"p50": None, "p99": None, "max": None}
+    s = sorted(values)
+    n = len(s)
+
+    def q(p: float) -> float:
+        return round(s[min(n - 1, max(0, math.ceil(p * n) - 1))] / 1000.0, 1)
+
+    return {"p50": q(0.50), "p99": q(0.99), "max": round(s[-1] / 1000.0, 1)}
+
+
+class ControlLoop:
+    """The daemon's loop; :meth:`run` until :meth:`request_stop`, or :meth:`step` in tests."""
+
+    def __init__(
+        self,
+        cfg: ServiceConfig,
+        servo: FinServo,
+        bus: Bus,
+        codec: Codec,
+        clock: Clock,
+        *,
+        log: LogQueue | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.servo = servo
+        self.bus = bus
+        self.codec = codec
+        self.clock = clock
+        self.log = log or LogQueue()
+        self.period_ns = round(1e9 / cfg.loop.rate_hz)
+        if abs(servo.base_ts_s - 1.0 / cfg.loop.rate_hz) > 1e-12:
+            raise ValueError("servo base tick differs from loop.rate_hz")
+        self.fin_period_ns = self.period_ns * servo.decimation
+        self.modes = ModeMachine(
+            Authority.LOCAL if cfg.modes.initial_authority == "local" else Authority.REMOTE
+        )
+        self.sup = Supervisor(supervision_limits(cfg, codec.cycle_time_s))
+        self.x = Inputs()
+        self.board = StatusBoard()
+        self.requests: collections.deque[Request] = collections.deque()
+        self.lateness = Ring(cfg.loop.history_ticks)
+        self.fin_step = Ring(cfg.loop.history_ticks)
+        self._decoder = codec.decoder(LOOP_INPUTS)
+        self._ids = {name: codec.frame_id(name) for name in LOOP_INPUTS}
+        self._counters = CounterMonitor()
+        self._last_any: dict[int, int] = {}
+        self._silence_ns = {
+            self._ids["FinAngleSensor"]: round(self.sup.limits.fin_timeout_s * 1e9),
+            self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
+            self._ids["HpuStatus"]: round(self.sup.limits.hpu_timeout_s * 1e9),
+            self._ids["CcuCommand"]: round(cfg.modes.ccu_timeout_s * 1e9),
+        }
+        self._rx: list[can.Message] = []
+        self._valve = codec.encoder("ValveCommand")
+        self._status = codec.encoder("ControllerStatus")
+        self._diag = codec.encoder("ControllerDiagnostics")
+        self._heartbeat = codec.encoder("ControllerHeartbeat")
+        tick_s = 1.0 / cfg.loop.rate_hz
+        self._status_every = max(1, round(codec.cycle_time_s("ControllerStatus") / tick_s))
+        self._diag_every = max(1, round(codec.cycle_time_s("ControllerDiagnostics") / tick_s))
+        self._hb_every = max(1, round(codec.cycle_time_s("ControllerHeartbeat") / tick_s))
+        self._publish_every = max(1, round(cfg.service.status_period_s / tick_s))
+        self._ccu_timeout_ns = round(cfg.modes.ccu_timeout_s * 1e9)
+        self._speed_points = cfg.modes.conventional_speed_limit
+        self._zs_limit = cfg.modes.zero_speed_limit_deg * DEG
+        self._zs_max_kn = cfg.modes.zero_speed_max_kn
+        self._local_limit = cfg.modes.local_limit_deg * DEG
+        # newest samples (SI)
+        self.fin_rad = 0.0
+        self.swash_rad = 0.0
+        self.ccu_command_rad = 0.0
+        self.ship_speed_kn = 0.0
+        self.ccu_last_ns = -1
+        self._ccu_mode_req = 0
+        self._ccu_reset = 0
+        self.setpoint_rad = 0.0
+        self.command_rad = 0.0
+        self.limit_rad = 0.0
+        self.valve_a = 0.0
+        self.hpu_motor_running = 0
+        self.hpu_filter_clogged = 0
+        # counters
+        self.ticks = 0
+        self.overruns = 0
+        self.overruns_in_row = 0
+        self.missed_ticks = 0
+        self.fin_deadline_misses = 0
+        self.ccu_lost = 0
+        self.e2e_errors: dict[str, int] = dict.fromkeys(LOOP_INPUTS, 0)
+        self.e2e_total = 0
+        self._qp_iter_max = 0
+        self._servo_running = False
+        self._stop = False
+        self.stopping = False
+        self.start_ns = 0
+        self.last_tick_ns = 0
+        self.running = False
+
+    # -- life cycle -------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        self._stop = True
+
+    def submit(self, req: Request) -> Request:
+        """Queue an operator request (thread-safe); wait on ``req.done`` for the answer."""
+        self.requests.append(req)
+        return req
+
+    def start(self, now_ns: int | None = None) -> None:
+        """Mark the start-up time (the INIT grace period counts from here)."""
+        self.start_ns = self.clock.monotonic_ns() if now_ns is None else now_ns
+        self.x.start_ns = self.start_ns
+        self.log.put("loop_start", {"rate_hz": self.cfg.loop.rate_hz})
+
+    def run(self, max_ticks: int | None = None) -> None:
+        """Tick at absolute deadlines until stopped (or ``max_ticks``), then shut down."""
+        clock = self.clock
+        period = self.period_ns
+        if not self.start_ns:
+            self.start()
+        self.running = True
+        deadline = clock.monotonic_ns() + period
+        n = 0
+        try:
+            while not self._stop and (max_ticks is None or n < max_ticks):
+                deadline = self.cycle(deadline)
+                n += 1
+        finally:
+            self.shutdown()
+            self.running = False
+
+    def cycle(self, deadline: int) -> int:
+        """Sleep to ``deadline``, run one tick, account lateness/overrun; next deadline."""
+        clock = self.clock
+        period = self.period_ns
+        clock.sleep_until(deadline)
+        start = clock.monotonic_ns()
+        self.lateness.add(start - deadline)
+        self.step(start, deadline)
+        end = clock.monotonic_ns()
+        deadline += period
+        if end > deadline:
+            self.overruns += 1
+            self.overruns_in_row += 1
+            if end > deadline + period:  # drop deadlines already missed entirely
+                skip = (end - deadline) // period
+                self.missed_ticks += skip
+                deadline += skip * period
+        else:
+            self.overruns_in_row = 0
+        return deadline
+
+    def shutdown(self) -> None:
+        """Valve to neutral, final status frames and snapshot (on stop and on any exit)."""
+        self.stopping = True
+        self.valve_a = 0.0
+        self._servo_running = False
+        for _ in range(3):  # repeat: a lost frame must not leave the valve energised
+            self.bus.send(self._valve.pack(0, 0.0))
+        self._send_status(NODE_STOPPING)
+        self._publish(self.clock.monotonic_ns())
+        self.log.put(
+            "loop_stopped",
+            {
+                "mode": self.modes.mode.name,
+                "valve_current_a": 0.0,
+                "valve_enable": 0,
+                "ticks": self.ticks,
+                "overruns": self.overruns,
+            },
+        )
+
+    # -- one tick ---------------------------------------------------------------------------
+    def step(self, now: int, deadline: int | None = None) -> None:
+        """One base tick at time ``now`` (ns); ``deadline`` (default ``now``) for timing."""
+        if deadline is None:
+            deadline = now
+        x = self.x
+        x.now_ns = now
+        self.ticks += 1
+        self.last_tick_ns = now
+        self._receive(now)
+        if self.requests:
+            self._apply_requests(now)
+        modes = self.modes
+        mode = modes.mode
+
+        # CCU lost while following it: degrade to PARK (streamline and hold)
+        ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
+        following = mode in (Mode.CONVENTIONAL, Mode.ZERO_SPEED)
+        if not ccu_fresh and following and modes.fallback(Mode.PARK):
+            self.ccu_lost += 1
+            self.log.put("ccu_lost", {"from": mode.name, "to": "PARK"})
+            mode = modes.mode
+
+        # command for the mode
+        servo = self.servo
+        fin, swash = self.fin_rad, self.swash_rad
+        active = mode in ACTIVE_MODES
+        valve = 0.0
+        if active:
+            cmd = self._command(mode)
+            if not self._servo_running:
+                servo.reset(fin, swash)
+                self._servo_running = True
+            if servo.fin_step_due:
+                t0 = self.clock.monotonic_ns()
+                valve = servo.tick(cmd, fin, swash)
+                t1 = self.clock.monotonic_ns()
+                self.fin_step.add(t1 - t0)
+                if t1 > deadline + self.fin_period_ns:
+                    self.fin_deadline_misses += 1
+                it = servo.telemetry.qp_iterations
+                if it > self._qp_iter_max:
+                    self._qp_iter_max = it
+            else:
+                valve = servo.tick(cmd, fin, swash)
+        else:
+            cmd = 0.0
+            self._servo_running = False
+        self.command_rad = cmd
+
+        # supervise
+        tel = servo.telemetry
+        x.command_rad = cmd
+        x.servo_active = active
+        x.solver_failures_in_row = tel.qp_failures_in_row
+        x.solver_fallbacks = tel.qp_fallbacks
+        x.overran = self.overruns_in_row > 0
+        x.overruns_in_row = self.overruns_in_row
+        x.non_finite = not (
+            math.isfinite(valve)
+            and math.isfinite(cmd)
+            and math.isfinite(fin)
+            and math.isfinite(swash)
+            and math.isfinite(servo.swash_setpoint_rad)
+        )
+        x.bus_healthy = self.bus.healthy
+        x.in_init = mode is Mode.INIT
+        tripped = self.sup.update(x)
+        x.fin_new = False
+        x.fin_e2e_bad = False
+        x.swash_e2e_bad = False
+        if tripped is not None:
+            was = modes.mode
+            modes.trip()
+            valve = 0.0  # neutral within this very tick
+            self._servo_running = False
+            self.log.put(
+                "fault_trip",
+                {
+                    "fault": tripped.name,
+                    "tripped": list(self.sup.tripped_now),
+                    "from": was.name,
+                    "active": self.sup.active(),
+                },
+            )
+        elif mode is Mode.INIT and self._sensors_valid(now):
+            modes.startup_complete()
+            self.log.put("startup_complete", {"mode": "STANDBY"})
+        if not math.isfinite(valve):
+            valve = 0.0
+        self.valve_a = valve
+
+        # outputs
+        enable = 1 if (modes.mode in ACTIVE_MODES) else 0
+        self.bus.send(self._valve.pack(enable, valve * 1000.0))
+        t = self.ticks
+        if t % self._status_every == 0:
+            self._send_status(self._node_state())
+        if t % self._diag_every == 0:
+            self._send_diag()
+        if t % self._publish_every == 0:
+            self._publish(now)
+        if not self.bus.healthy and t % 100 == 0:
+            reconnect = getattr(self.bus, "reconnect", None)
+            if reconnect is not None:
+                reconnect(now * 1e-9)
+
+    # -- pieces -----------------------------------------------------------------------------
+    def _receive(self, now: int) -> None:
+        x = self.x
+        ids = self._ids
+        fin_id, swash_id = ids["FinAngleSensor"], ids["SwashAngleSensor"]
+        hpu_id, ccu_id = ids["HpuStatus"], ids["CcuCommand"]
+        counters = self._counters
+        for msg in self.bus.drain(MAX_FRAMES_PER_TICK, self._rx):
+            fid = msg.arbitration_id
+            try:
+                r = self._decoder.decode(msg)
+            except E2EError as exc:
+                self._last_any[fid] = now
+                self._bad_frame(exc.message_name)
+                continue
+            if r is None:
+                continue
+            name, sig = r
+            # after a silence (no frame at all, good or bad) longer than the timeout the
+            # next frame re-synchronises the alive counter; a sender that keeps repeating
+            # or jumping its counter never does
+            last_any = self._last_any.get(fid, -1)
+            self._last_any[fid] = now
+            if last_any >= 0 and now - last_any > self._silence_ns[fid]:
+                counters.reset(name)
+            if not counters.check(name, sig["AliveCounter"]):
+                self._bad_frame(name)
+                continue
+            if fid == fin_id:
+                self.fin_rad = sig["FinAngle"] * DEG
+                x.fin_rad = self.fin_rad
+                x.fin_new = True
+                x.fin_last_ns = now
+                x.fin_e2e_bad_in_row = 0
+            elif fid == swash_id:
+                self.swash_rad = sig["SwashAngle"] * DEG
+                x.swash_last_ns = now
+                x.swash_e2e_bad_in_row = 0
+            elif fid == hpu_id:
+                pa, pb = sig["LinePressureA"], sig["LinePressureB"]
+                x.system_pressure_pa = (pa if pa > pb else pb) * 1e6
+                x.charge_pressure_pa = sig["ChargePressure"] * 1e6
+                x.oil_level = sig["OilLevel"] * 0.01
+                x.oil_temp_c = sig["OilTemperature"]
+                self.hpu_motor_running = int(sig["MotorRunning"])
+                self.hpu_filter_clogged = int(sig["FilterClogged"])
+                x.hpu_last_ns = now
+            elif fid == ccu_id:
+                self.ccu_command_rad = sig["FinAngleCommand"] * DEG
+                self.ship_speed_kn = sig["ShipSpeed"]
+                self.ccu_last_ns = now
+                self._ccu_request(int(sig["ModeRequest"]), int(sig["FaultReset"]))
+
+    def _bad_frame(self, name: str) -> None:
+        self.e2e_total += 1
+        if name in self.e2e_errors:
+            self.e2e_errors[name] += 1
+        x = self.x
+        if name == "FinAngleSensor":
+            x.fin_e2e_bad = True
+            x.fin_e2e_bad_in_row += 1
+        elif name == "SwashAngleSensor":
+            x.swash_e2e_bad = True
+            x.swash_e2e_bad_in_row += 1
+
+    def _sensors_valid(self, now: int) -> bool:
+        x = self.x
+        return (
+            x.fin_last_ns >= 0
+            and x.swash_last_ns >= 0
+            and x.hpu_last_ns >= 0
+            and self.sup.trip_cause() is None
+        )
+
+    def _conditions(self) -> Conditions:
+        now = self.x.now_ns
+        fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
+        return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn)
+
+    def _ccu_request(self, mode_req: int, reset: int) -> None:
+        """Edge-triggered: a ModeRequest acts when its value changes, FaultReset on 0 → 1."""
+        if mode_req != self._ccu_mode_req:
+            self._ccu_mode_req = mode_req
+            if 1 <= mode_req <= 4:
+                target = Mode(mode_req)
+                was = self.modes.mode
+                d = self.modes.request_mode(target, Source.CCU, self._conditions())
+                self._log_decision("ccu_mode_request", d, target.name, was)
+        if reset and not self._ccu_reset:
+            self._reset(Source.CCU)
+        self._ccu_reset = reset
+
+    def _reset(self, source: Source) -> Decision:
+        was = self.modes.mode
+        d = self.modes.reset(source, self.sup.trip_cause())
+        if d.accepted and was is Mode.FAULT:
+            self.sup.reset()
+        self._log_decision(f"{source.value}_reset", d, "STANDBY", was)
+        return d
+
+    def _log_decision(self, event: str, d: Decision, target: str, was: Mode) -> None:
+        self.log.put(
+            event,
+            {
+                "target": target,
+                "accepted": d.accepted,
+                "reason": d.reason,
+                "from": was.name,
+                "mode": self.modes.mode.name,
+            },
+        )
+
+    def _apply_requests(self, now: int) -> None:
+        modes = self.modes
+        while True:
+            try:
+                req = self.requests.popleft()
+            except IndexError:
+                return
+            was = modes.mode
+            if req.kind == "mode":
+                d = modes.request_mode(req.value, Source.OPERATOR, self._conditions())
+                self._log_decision("operator_mode_request", d, req.value.name, was)
+            elif req.kind == "authority":
+                d = modes.request_authority(req.value, Source.OPERATOR)
+                self.log.put(
+                    "operator_authority_request",
+                    {"target": req.value.name, "accepted": d.accepted, "reason": d.reason},
+                )
+            elif req.kind == "setpoint":
+                d = modes.check_setpoint(Source.OPERATOR)
+                value = float(req.value)
+                if d.accepted and not math.isfinite(value):
+                    d = Decision(False, "setpoint must be a finite number")
+                elif d.accepted and abs(value) > self._local_limit:
+                    d = Decision(
+                        False,
+                        f"setpoint {math.degrees(value):.2f} deg beyond the local limit "
+                        f"±{math.degrees(self._local_limit):g} deg",
+                    )
+                if d.accepted:
+                    self.setpoint_rad = value
+            elif req.kind == "reset":
+                d = self._reset(Source.OPERATOR)
+            else:
+                d = Decision(False, f"unknown request {req.kind!r}")
+            if modes.mode is Mode.LOCAL and was is not Mode.LOCAL:
+                self.setpoint_rad = self.fin_rad  # bumpless: start from where the fin is
+            req.answer(d)
+
+    def _command(self, mode: Mode) -> float:
+        if mode is Mode.PARK:
+            lim = self._local_limit
+            c = 0.0
+        elif mode is Mode.CONVENTIONAL:
+            lim = speed_limit_rad(self._speed_points, self.ship_speed_kn)
+            c = self.ccu_command_rad
+        elif mode is Mode.ZERO_SPEED:
+            lim = self._zs_limit
+            if self.ship_speed_kn > self._zs_max_kn:
+                conv = speed_limit_rad(self._speed_points, self.ship_speed_kn)
+                lim = conv if conv < lim else lim
+            c = self.ccu_command_rad
+        else:  # LOCAL
+            lim = self._local_limit
+            c = self.setpoint_rad
+        self.limit_rad = lim
+        return lim if c > lim else (-lim if c < -lim else c)
+
+    def _node_state(self) -> int:
+        mode = self.modes.mode
+        if mode is Mode.INIT:
+            return NODE_BOOT
+        if mode is Mode.FAULT:
+            return NODE_FAULT
+        for f in self.sup.faults:
+            if f.level is not Level.NONE:
+                return NODE_DEGRADED
+        return NODE_OPERATIONAL
+
+    def _send_status(self, node_state: int) -> None:
+        if not self.cfg.service.can_status:
+            return
+        tel = self.servo.telemetry
+        self.bus.send(
+            self._status.pack(
+                int(self.modes.mode),
+                int(self.modes.authority),
+                self.fin_rad / DEG,
+                tel.planned_reference_rad / DEG if self._servo_running else self.fin_rad / DEG,
+                self.servo.swash_setpoint_rad / DEG if self._servo_running else 0.0,
+                self.sup.bits(),
+            )
+        )
+        if self.ticks % self._hb_every == 0 or node_state == NODE_STOPPING:
+            uptime = (self.x.now_ns - self.start_ns) * 1e-9
+            self.bus.send(self._heartbeat.pack(node_state, uptime if uptime > 0 else 0.0))
+
+    def _send_diag(self) -> None:
+        if not self.cfg.service.can_status:
+            return
+        tel = self.servo.telemetry
+        p99 = self.lateness_p99_ns()  # over the last diagnostics window only
+        d = tel.disturbance_estimate
+        self.bus.send(
+            self._diag.pack(
+                self.overruns % 128,
+                tel.qp_fallbacks % 128,
+                min(self._qp_iter_max, 255),
+                min(p99 / 1000.0, 16383.0),
+                d / DEG if math.isfinite(d) else 0.0,
+            )
+        )
+        self._qp_iter_max = 0
+
+    def lateness_p99_ns(self, window: int | None = None) -> int:
+        """p99 lateness over the last ``window`` ticks (default: one diagnostics period)."""
+        ring = self.lateness
+        n = min(ring.count, window or self._diag_every)
+        if n == 0:
+            return 0
+        i = ring.idx
+        buf = ring.buf
+        vals = sorted(buf[(i - k - 1) % ring.size] for k in range(n))
+        return vals[min(n - 1, math.ceil(0.99 * n) - 1)]
+
+    def _publish(self, now: int) -> None:
+        b = self.board
+        b.seq += 1
+        b.ticks = self.ticks
+        b.now_ns = now
+        b.mode = self.modes.mode
+        b.authority = self.modes.authority
+        b.fin_rad = self.fin_rad
+        b.swash_rad = self.swash_rad
+        b.command_rad = self.command_rad
+        b.planned_rad = self.servo.telemetry.planned_reference_rad
+        b.swash_setpoint_rad = self.servo.swash_setpoint_rad
+        b.valve_a = self.valve_a
+        b.fault_bits = self.sup.bits()
+        b.ship_speed_kn = self.ship_speed_kn
+        b.ccu_command_rad = self.ccu_command_rad
+        b.ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
+        b.setpoint_rad = self.setpoint_rad
+        b.limit_rad = self.limit_rad
+        b.overruns = self.overruns
+        b.missed_ticks = self.missed_ticks
+        b.fin_deadline_misses = self.fin_deadline_misses
+        b.ccu_ignored = self.modes.ccu_ignored
+        b.refused = self.modes.refused
+        b.ccu_lost = self.ccu_lost
+        b.e2e_errors = self.e2e_total
+        b.bus_healthy = self.bus.healthy
+        b.stopping = self.stopping
+        b.seq += 1
+
+    # -- status for the socket (called from other threads) ----------------------------------
+    def status(self) -> dict[str, Any]:
+        """The status document of ``finctl status --json`` (built off the real-time thread)."""
+        s = self.board.read()
+        hold_ns = round(self.cfg.supervision.warning_hold_s * 1e9)
+        now = s["now_ns"]
+        bits = s["fault_bits"]
+        names = [n for i, n in enumerate(FAULT_BITS) if bits >> i & 1]
+        recent = [
+            f.name
+            for f in self.sup.faults
+            if f.name not in names and f.last_seen_ns >= 0 and now - f.last_seen_ns <= hold_ns
+        ]
+        lat = self.lateness.values()
+        lat_p = percentiles_us(lat)
+        fin_p = percentiles_us(self.fin_step.values())
+        mode = s["mode"]
+        return {
+            "mode": mode.name if isinstance(mode, Mode) else "INIT",
+            "authority": s["authority"].name if isinstance(s["authority"], Authority) else "?",
+            "fin_angle_deg": round(s["fin_rad"] / DEG, 3),
+            "command_deg": round(s["command_rad"] / DEG, 3),
+            "swash_deg": round(s["swash_rad"] / DEG, 3),
+            "planned_deg": round(s["planned_rad"] / DEG, 3),
+            "swash_setpoint_deg": round(s["swash_setpoint_rad"] / DEG, 3),
+            "valve_ma": round(s["valve_a"] * 1000.0, 4),
+            "limit_deg": round(s["limit_rad"] / DEG, 3),
+            "setpoint_deg": round(s["setpoint_rad"] / DEG, 3),
+            "ship_speed_kn": round(s["ship_speed_kn"], 2),
+            "ccu": {
+                "fresh": bool(s["ccu_fresh"]),
+                "command_deg": round(s["ccu_command_rad"] / DEG, 3),
+                "ignored": s["ccu_ignored"],
+                "lost": s["ccu_lost"],
+            },
+            "faults": names,
+            "recent_warnings": recent,
+            "fault_counts": {f.name: f.count for f in self.sup.faults if f.count},
+            "refused_requests": s["refused"],
+            "e2e_errors": s["e2e_errors"],
+            "bus_healthy": bool(s["bus_healthy"]),
+            "controller": self.cfg.controller.name,
+            "loop": {
+                "ticks": s["ticks"],
+                "rate_hz": self.cfg.loop.rate_hz,
+                "fin_rate_hz": self.cfg.loop.fin_rate_hz,
+                "lateness_p50_us": lat_p["p50"],
+                "lateness_p99_us": lat_p["p99"],
+                "lateness_max_us": lat_p["max"],
+                "overruns": s["overruns"],
+                "missed_ticks": s["missed_ticks"],
+                "fin_step_p99_us": fin_p["p99"],
+                "fin_deadline_misses": s["fin_deadline_misses"],
+                "window_ticks": len(lat),
+            },
+            "stopping": bool(s["stopping"]),
+        }
+
+    def faults_detail(self) -> dict[str, Any]:
+        """Every fault's record (``finctl faults``)."""
+        s = self.board.read()
+        out = {}
+        for f in self.sup.faults:
+            d = f.as_dict()
+            for k in ("first_seen_ns", "last_seen_ns"):
+                v = d.pop(k)
+                d[k.replace("_ns", "_s")] = (
+                    None if v is None else round((v - self.start_ns) * 1e-9, 4)
+                )
+            out[f.name] = d
+        return {"faults": out, "now_s": round((s["now_ns"] - self.start_ns) * 1e-9, 4)}

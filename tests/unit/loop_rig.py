@@ -1,0 +1,205 @@
+"""Test rig: the daemon's ControlLoop in lock-step with a scripted sensor node (virtual bus).
+
+The node runs inside the FakeClock's sleep hook, i.e. between two ticks: it reads the frames
+the loop sent (valve command, status), moves a small kinematic stand-in plant by one base
+tick with the commanded valve current, and sends the sensor / HPU / CCU frames the script
+asks for. Everything is in-process and deterministic.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from fincontroller.can.bus import ManagedBus
+from fincontroller.can.codec import LOOP_INPUTS, Codec
+from fincontroller.control.fin import FinServo
+from fincontroller.control.registry import build_fin_servo
+from fincontroller.runtime.loop import ControlLoop, FakeClock, Request
+from fincontroller.runtime.modes import Authority, Mode
+from fincontroller.service_config import bus_config, controller_config, service_config_from
+
+_channels = itertools.count()
+
+
+@dataclass
+class Script:
+    """What the node sends; tests change these fields between ticks."""
+
+    send_fin: bool = True
+    send_swash: bool = True
+    send_hpu: bool = True
+    send_ccu: bool = False
+    fin_override_deg: float | None = None  # replaces the plant's fin angle
+    freeze_plant: bool = False
+    corrupt_crc: dict[str, int] = field(default_factory=dict)  # name -> frames to corrupt
+    repeat_counter: dict[str, int] = field(default_factory=dict)  # name -> frames to repeat
+    line_pressure_mpa: float = 8.0
+    charge_pressure_mpa: float = 1.5
+    oil_temperature_c: float = 40.0
+    oil_level_pct: float = 80.0
+    ccu_mode: int = 0
+    ccu_command_deg: float = 0.0
+    ship_speed_kn: float = 0.0
+    ccu_reset: int = 0
+
+
+class KinematicPlant:
+    """Stand-in plant: swashplate rate ∝ valve current, fin rate ∝ swashplate angle."""
+
+    def __init__(self) -> None:
+        self.swash = 0.0
+        self.fin = 0.0
+        self.k_swash = math.radians(375.0) / 0.010  # rad/s per A: 30° in 80 ms at 10 mA
+        self.k_fin = math.radians(63.0) / math.radians(30.0)  # 63°/s at full swash
+
+    def advance(self, current_a: float, dt: float) -> None:
+        lim = math.radians(30.0)
+        self.swash = max(-lim, min(lim, self.swash + self.k_swash * current_a * dt))
+        stop = math.radians(45.0)
+        self.fin = max(-stop, min(stop, self.fin + self.k_fin * self.swash * dt))
+
+
+class Rig:
+    def __init__(
+        self,
+        overrides: list[str] | tuple[str, ...] = (),
+        *,
+        servo: FinServo | None = None,
+        bus_wrapper: Any = None,
+    ) -> None:
+        self.channel = f"rig-{next(_channels)}"
+        tree = {
+            "can": {"interface": "virtual", "channel": self.channel},
+            "service": {"socket": "/tmp/unused.sock", "status_period_s": 0.001},
+            "loop": {"history_ticks": 100_000},
+        }
+        self.cfg = service_config_from(tree, overrides)
+        self.codec = Codec()
+        self.servo = servo or build_fin_servo(self.cfg.controller.name, controller_config(self.cfg))
+        bus = ManagedBus(bus_config(self.cfg), receive=LOOP_INPUTS, codec=self.codec)
+        self.bus = bus_wrapper(bus) if bus_wrapper else bus
+        self.clock = FakeClock()
+        self.loop = ControlLoop(self.cfg, self.servo, self.bus, self.codec, self.clock)
+        self.node = can.Bus(interface="virtual", channel=self.channel)
+        self.node_codec = Codec()
+        self.script = Script()
+        self.plant = KinematicPlant()
+        self.valve: list[tuple[int, float]] = []  # (enable, current mA) per tick, in order
+        self.status_frames: list[dict[str, float]] = []
+        self.events: list[tuple[str, dict[str, Any]]] = []
+        self.k = 0
+        self.clock.hooks.append(self._node)
+        self.loop.start()
+        self.deadline = self.clock.monotonic_ns() + self.loop.period_ns
+
+    # -- the scripted node ----------------------------------------------------------------
+    def _node(self, deadline_ns: int) -> None:
+        current = 0.0
+        self.flush()
+        if self.valve:
+            en, ma = self.valve[-1]
+            current = ma * 1e-3 if en else 0.0
+        s = self.script
+        if not s.freeze_plant:
+            self.plant.advance(current, self.loop.period_ns * 1e-9)
+        fin_deg = (
+            s.fin_override_deg if s.fin_override_deg is not None else math.degrees(self.plant.fin)
+        )
+        if s.send_fin:
+            self._send("FinAngleSensor", {"FinAngle": fin_deg})
+        if s.send_swash:
+            self._send("SwashAngleSensor", {"SwashAngle": math.degrees(self.plant.swash)})
+        if self.k % 10 == 0:
+            if s.send_hpu:
+                self._send(
+                    "HpuStatus",
+                    {
+                        "FilterClogged": 0,
+                        "MotorRunning": 1,
+                        "LinePressureA": s.line_pressure_mpa,
+                        "LinePressureB": s.charge_pressure_mpa,
+                        "ChargePressure": s.charge_pressure_mpa,
+                        "OilLevel": s.oil_level_pct,
+                        "OilTemperature": s.oil_temperature_c,
+                    },
+                )
+            if s.send_ccu:
+                self._send(
+                    "CcuCommand",
+                    {
+                        "ModeRequest": s.ccu_mode,
+                        "FinAngleCommand": s.ccu_command_deg,
+                        "ShipSpeed": s.ship_speed_kn,
+                        "FaultReset": s.ccu_reset,
+                    },
+                )
+        self.k += 1
+
+    def _send(self, name: str, sig: dict[str, float]) -> None:
+        c = self.node_codec
+        if self.script.repeat_counter.get(name):
+            self.script.repeat_counter[name] -= 1
+            c._counters[name] = (c._counters[name] - 1) % 16  # resend the previous counter
+        msg = c.encode(name, sig)
+        if self.script.corrupt_crc.get(name):
+            self.script.corrupt_crc[name] -= 1
+            data = bytearray(msg.data)
+            data[0] ^= 0x5A
+            msg.data = data
+        self.node.send(msg)
+
+    def flush(self) -> None:
+        """Read the frames the loop sent in its last tick (without stepping anything)."""
+        while (msg := self.node.recv(timeout=0)) is not None:
+            name, sig = self.node_codec.decode(msg)
+            if name == "ValveCommand":
+                self.valve.append((int(sig["ValveEnable"]), sig["ValveCurrent"]))
+            elif name == "ControllerStatus":
+                self.status_frames.append(sig)
+
+    # -- driving --------------------------------------------------------------------------
+    def tick(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.deadline = self.loop.cycle(self.deadline)
+        self.loop.log.drain(lambda e, f: self.events.append((e, f)))
+
+    def until(self, pred: Any, limit: int = 10_000) -> int:
+        """Tick until ``pred()``; returns the number of ticks it took."""
+        for i in range(1, limit + 1):
+            self.tick()
+            if pred():
+                return i
+        raise AssertionError(f"condition not met within {limit} ticks")
+
+    def request(self, kind: str, value: Any = None) -> Request:
+        req = self.loop.submit(Request(kind, value))
+        self.tick()
+        assert req.done.is_set()
+        return req
+
+    @property
+    def mode(self) -> Mode:
+        return self.loop.modes.mode
+
+    def status(self) -> dict[str, Any]:
+        return self.loop.status()
+
+    def to_standby(self) -> None:
+        self.until(lambda: self.mode is Mode.STANDBY, 100)
+
+    def to_local(self) -> None:
+        self.to_standby()
+        assert self.request("authority", Authority.LOCAL).accepted
+        r = self.request("mode", Mode.LOCAL)
+        assert r.accepted, r.reason
+
+    def close(self) -> None:
+        self.node.shutdown()
+        close = getattr(self.loop.bus, "close", None)
+        if close is not None:
+            close()

@@ -1,0 +1,449 @@
+"""The daemon's loop over the virtual bus against a scripted sensor stream (lock-step).
+
+Every fault name is provoked and seen in status and counters; on a trip the valve command
+of that very tick is neutral; reset works only once the cause is gone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import pytest
+
+from fincontroller.control.base import FinLoopTelemetry
+from fincontroller.control.fin import FinServo
+from fincontroller.control.registry import swash_pd_from_config
+from fincontroller.faults import FAULT_BITS
+from fincontroller.runtime.modes import Authority, Mode
+from fincontroller.service_config import controller_config
+from tests.unit.loop_rig import Rig
+
+DEG = math.pi / 180.0
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig()
+    yield r
+    r.close()
+
+
+def active_rig(r: Rig, setpoint_deg: float = 0.0) -> Rig:
+    r.to_local()
+    if setpoint_deg:
+        assert r.request("setpoint", setpoint_deg * DEG).accepted
+    r.tick(50)
+    assert r.mode is Mode.LOCAL and r.status()["faults"] == []
+    return r
+
+
+def trip_and_check(r: Rig, name: str, limit: int = 10_000) -> int:
+    """Tick until FAULT; check the fault is named, counted and the valve went neutral at once."""
+    n = r.until(lambda: r.mode is Mode.FAULT, limit)
+    r.flush()
+    assert r.valve[-1] == (0, 0.0), "valve not neutral in the tick of the trip"
+    assert r.loop.valve_a == 0.0
+    s = r.status()
+    assert name in s["faults"], s["faults"]
+    assert s["fault_counts"][name] >= 1
+    assert s["mode"] == "FAULT"
+    assert r.loop.sup.by_name[name].latched
+    assert any(e == "fault_trip" and name in f["tripped"] for e, f in r.events)
+    r.tick(5)  # and it stays neutral while latched
+    r.flush()
+    assert all(v == (0, 0.0) for v in r.valve[-5:])
+    return n
+
+
+# -- start-up ---------------------------------------------------------------------------
+
+
+def test_init_waits_for_every_sensor_then_standby(rig: Rig) -> None:
+    rig.script.send_hpu = False
+    rig.tick(100)
+    assert rig.mode is Mode.INIT
+    rig.script.send_hpu = True
+    rig.tick(11)
+    assert rig.mode is Mode.STANDBY
+    rig.flush()
+    assert all(v == (0, 0.0) for v in rig.valve)  # INIT and STANDBY write neutral
+
+
+def test_sensor_missing_after_grace_is_a_fault(rig: Rig) -> None:
+    rig.script.send_fin = False
+    rig.tick(999)
+    assert rig.mode is Mode.INIT
+    n = trip_and_check(rig, "fin_sensor_timeout", 10)
+    assert 999 + n <= 1001  # tick k is at k ms after start; the grace ends at 1000 ms
+
+
+def test_grace_is_configurable() -> None:
+    r = Rig(["supervision.startup_grace_s=0.2"])
+    r.script.send_swash = False
+    trip_and_check(r, "swash_sensor_timeout", 250)
+    r.close()
+
+
+# -- every fault -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("flag", "name"), [("send_fin", "fin_sensor_timeout"), ("send_swash", "swash_sensor_timeout")]
+)
+def test_sensor_timeout_within_three_cycles(rig: Rig, flag: str, name: str) -> None:
+    active_rig(rig, 5.0)
+    setattr(rig.script, flag, False)
+    n = trip_and_check(rig, name, 10)
+    # the last frame arrived in the tick before the first silent one: cycle = 1 ms = 1 tick
+    assert n <= 3
+
+
+@pytest.mark.parametrize(
+    ("frame", "name", "how"),
+    [
+        ("FinAngleSensor", "fin_sensor_e2e", "crc"),
+        ("SwashAngleSensor", "swash_sensor_e2e", "crc"),
+        ("FinAngleSensor", "fin_sensor_e2e", "counter"),
+        ("SwashAngleSensor", "swash_sensor_e2e", "counter"),
+    ],
+)
+def test_e2e_failures(rig: Rig, frame: str, name: str, how: str) -> None:
+    active_rig(rig, 5.0)
+    # one bad frame: a warning, counted, no trip
+    getattr(rig.script, "corrupt_crc" if how == "crc" else "repeat_counter")[frame] = 1
+    rig.tick(3)
+    assert rig.mode is Mode.LOCAL
+    assert rig.status()["fault_counts"][name] == 1
+    assert name in rig.status()["recent_warnings"]
+    assert rig.status()["e2e_errors"] >= 1
+    # three in a row: trip
+    getattr(rig.script, "corrupt_crc" if how == "crc" else "repeat_counter")[frame] = 3
+    trip_and_check(rig, name, 10)
+
+
+def test_fin_out_of_range_implausible_rate(rig: Rig) -> None:
+    active_rig(rig)
+    values = iter([5.0, -5.0, 5.0, -5.0, 5.0])
+    rig.clock.hooks.insert(0, lambda _d: setattr(rig.script, "fin_override_deg", next(values, 0.0)))
+    trip_and_check(rig, "fin_out_of_range", 10)
+    assert "over_travel" not in rig.status()["faults"]
+
+
+def test_over_travel(rig: Rig) -> None:
+    active_rig(rig)
+    rig.script.fin_override_deg = 44.5
+    trip_and_check(rig, "over_travel", 5)
+    # cause present: reset refused, naming it
+    r = rig.request("reset")
+    assert not r.accepted and "over_travel" in r.reason
+    rig.script.fin_override_deg = 10.0
+    rig.tick(5)
+    r = rig.request("reset")
+    assert r.accepted, r.reason
+    assert rig.mode is Mode.STANDBY and rig.status()["faults"] == []
+
+
+def test_follow_up_warning_then_trip(rig: Rig) -> None:
+    active_rig(rig)
+    rig.script.freeze_plant = True  # the fin no longer moves
+    assert rig.request("setpoint", 20.0 * DEG).accepted
+    rig.tick(1100)
+    assert rig.mode is Mode.LOCAL
+    assert "follow_up" in rig.status()["faults"]  # warning
+    n = trip_and_check(rig, "follow_up", 3000)
+    assert 1800 <= n <= 2000  # trip at 3 s after the error left the band
+
+
+@pytest.mark.parametrize(
+    ("field", "warn", "trip", "name"),
+    [
+        ("line_pressure_mpa", 14.8, 16.0, "hpu_overpressure"),
+        ("charge_pressure_mpa", 1.0, 0.5, "charge_pressure_low"),
+        ("oil_temperature_c", 65.0, 75.0, "oil_temperature_high"),
+        ("oil_level_pct", 20.0, 10.0, "oil_level_low"),
+    ],
+)
+def test_hpu_warning_then_trip(rig: Rig, field: str, warn: float, trip: float, name: str) -> None:
+    active_rig(rig)
+    setattr(rig.script, field, warn)
+    rig.tick(20)
+    s = rig.status()
+    assert rig.mode is Mode.LOCAL and name in s["faults"]
+    setattr(rig.script, field, trip)
+    trip_and_check(rig, name, 20)
+    assert not rig.request("reset").accepted
+    setattr(rig.script, field, warn)  # back to warning level: the trip cause is gone
+    rig.tick(20)
+    assert rig.request("reset").accepted
+    assert rig.status()["faults"] == [name]  # the warning is still reported
+
+
+def test_hpu_status_lost_trips_bus(rig: Rig) -> None:
+    active_rig(rig)
+    rig.script.send_hpu = False
+    n = trip_and_check(rig, "bus", 40)
+    assert n <= 30  # 2 × 10 ms cycle, plus the phase of the last frame
+
+
+class FlakyBus:
+    """ManagedBus whose health a test can force to False (frames still pass)."""
+
+    def __init__(self, bus: object) -> None:
+        self._bus = bus
+        self.force_unhealthy = False
+
+    @property
+    def healthy(self) -> bool:
+        return self._bus.healthy and not self.force_unhealthy
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._bus, name)
+
+
+def test_bus_unhealthy_warning_then_trip() -> None:
+    r = Rig(bus_wrapper=FlakyBus)
+    active_rig(r)
+    r.bus.force_unhealthy = True
+    r.tick(50)
+    assert r.mode is Mode.LOCAL and "bus" in r.status()["faults"]
+    trip_and_check(r, "bus", 100)
+    r.bus.force_unhealthy = False
+    r.tick()
+    assert r.request("reset").accepted
+    r.close()
+
+
+class StubLaw:
+    """A fin law whose solver failures and output a test controls."""
+
+    name = "stub"
+
+    def __init__(self, ts_s: float) -> None:
+        self.ts_s = ts_s
+        self.telemetry = FinLoopTelemetry()
+        self.output = 0.0
+        self.failures = 0
+
+    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        self.telemetry.qp_failures_in_row = 0
+
+    def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        self.telemetry.qp_failures_in_row = self.failures
+        if self.failures:
+            self.telemetry.qp_fallbacks += 1
+        return self.output
+
+
+def stub_rig() -> tuple[Rig, StubLaw]:
+    base = Rig()
+    ccfg = controller_config(base.cfg)
+    base.close()
+    law = StubLaw(ccfg.fin_loop_period_s)
+    r = Rig(servo=FinServo(law, swash_pd_from_config(ccfg)))
+    return r, law
+
+
+def test_solver_failure_streak() -> None:
+    r, law = stub_rig()
+    active_rig(r)
+    law.failures = 1
+    r.tick(10)
+    assert "solver" in r.status()["faults"] and r.mode is Mode.LOCAL  # warning
+    law.failures = 5
+    trip_and_check(r, "solver", 10)
+    law.failures = 0
+    assert r.request("reset").accepted  # not running in FAULT: the streak is no cause
+    r.close()
+
+
+def test_non_finite_output() -> None:
+    r, law = stub_rig()
+    active_rig(r)
+    law.output = math.nan
+    trip_and_check(r, "non_finite", 10)
+    r.close()
+
+
+def test_overrun_streak(rig: Rig) -> None:
+    active_rig(rig)
+    rig.clock.lag_ns = (
+        1_200_000  # every wake-up 1.2 ms late: each tick ends after the next deadline
+    )
+    rig.tick(1)
+    assert rig.loop.overruns >= 1
+    trip_and_check(rig, "overrun", 10)
+    rig.clock.lag_ns = 0
+    rig.tick(3)
+    assert rig.status()["loop"]["overruns"] >= 5
+    assert rig.request("reset").accepted
+
+
+def test_every_fault_name_is_covered_above() -> None:
+    import inspect
+    import sys
+
+    src = inspect.getsource(sys.modules[__name__])
+    for name in FAULT_BITS:
+        assert f'"{name}"' in src, name
+
+
+# -- modes through the loop -------------------------------------------------------------
+
+
+def ccu_rig() -> Rig:
+    r = Rig()
+    r.script.send_ccu = True
+    r.to_standby()
+    r.tick(20)
+    return r
+
+
+def test_conventional_tracks_ccu_with_speed_limit() -> None:
+    r = ccu_rig()
+    r.script.ship_speed_kn = 18.0
+    r.script.ccu_command_deg = 30.0
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    s = r.status()
+    assert s["command_deg"] == pytest.approx(22.0, abs=1e-6)  # limit at 18 kn
+    r.script.ship_speed_kn = 0.0
+    r.tick(20)
+    assert r.status()["command_deg"] == pytest.approx(30.0, abs=1e-6)
+    r.script.ccu_command_deg = -10.0
+    r.tick(20)
+    assert r.status()["command_deg"] == pytest.approx(-10.0, abs=0.01)
+    r.close()
+
+
+def test_zero_speed_needs_low_speed_and_allows_43() -> None:
+    r = ccu_rig()
+    r.script.ship_speed_kn = 10.0
+    r.script.ccu_mode = int(Mode.ZERO_SPEED)
+    r.tick(20)
+    assert r.mode is Mode.STANDBY
+    ev = [f for e, f in r.events if e == "ccu_mode_request"]
+    assert ev and not ev[-1]["accepted"] and "ship speed" in ev[-1]["reason"]
+    r.script.ship_speed_kn = 0.0
+    r.script.ccu_mode = 0  # edge-triggered: withdraw, then ask again
+    r.tick(20)
+    r.script.ccu_mode = int(Mode.ZERO_SPEED)
+    r.script.ccu_command_deg = 45.0
+    r.tick(20)
+    assert r.mode is Mode.ZERO_SPEED
+    assert r.status()["command_deg"] == pytest.approx(43.0)
+    r.close()
+
+
+def test_ccu_lost_while_following_parks() -> None:
+    r = ccu_rig()
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    r.script.send_ccu = False
+    r.tick(120)
+    assert r.mode is Mode.PARK
+    assert r.status()["ccu"]["lost"] == 1 and r.status()["command_deg"] == 0.0
+    r.close()
+
+
+def test_ccu_ignored_under_local_authority_and_ccu_reset() -> None:
+    r = ccu_rig()
+    assert r.request("authority", Authority.LOCAL).accepted
+    r.script.ccu_mode = int(Mode.PARK)
+    r.tick(20)
+    assert r.mode is Mode.STANDBY
+    assert r.status()["ccu"]["ignored"] == 1
+    assert r.request("authority", Authority.REMOTE).accepted
+    r.script.ccu_mode = 0
+    r.tick(20)
+    r.script.ccu_mode = int(Mode.PARK)
+    r.tick(20)
+    assert r.mode is Mode.PARK
+    # a trip, then the CCU resets it (rising edge) once the cause is gone
+    r.script.fin_override_deg = 44.6
+    r.until(lambda: r.mode is Mode.FAULT, 5)
+    r.script.fin_override_deg = None
+    r.tick(5)
+    r.script.ccu_reset = 1
+    r.tick(20)
+    assert r.mode is Mode.STANDBY
+    r.close()
+
+
+def test_local_setpoint_tracking_and_refusals(rig: Rig) -> None:
+    rig.to_standby()
+    r = rig.request("setpoint", 5 * DEG)
+    assert not r.accepted and "LOCAL mode" in r.reason
+    r = rig.request("mode", Mode.LOCAL)
+    assert not r.accepted and "REMOTE" in r.reason
+    active_rig(rig, 15.0)
+    r = rig.request("setpoint", 50 * DEG)
+    assert not r.accepted and "limit" in r.reason
+    rig.tick(2000)
+    s = rig.status()
+    assert s["fin_angle_deg"] == pytest.approx(15.0, abs=0.5)
+    assert s["faults"] == []
+    assert rig.request("mode", Mode.PARK).accepted
+    rig.tick(2000)
+    assert rig.status()["fin_angle_deg"] == pytest.approx(0.0, abs=0.5)
+    rig.flush()
+    assert rig.valve[-1][0] == 1  # PARK drives the valve
+
+
+def test_bumpless_entry_to_local_starts_at_the_fin(rig: Rig) -> None:
+    rig.to_standby()
+    rig.plant.fin = 7.0 * DEG
+    rig.tick(5)
+    rig.request("authority", Authority.LOCAL)
+    assert rig.request("mode", Mode.LOCAL).accepted
+    assert rig.loop.setpoint_rad == pytest.approx(7.0 * DEG, abs=0.01)
+
+
+def test_unneeded_frames_are_not_decoded(rig: Rig) -> None:
+    rig.to_standby()
+    import can
+
+    # a corrupt frame under a non-input ID (ControllerStatus) and an unknown ID
+    rig.node.send(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False))
+    rig.node.send(can.Message(arbitration_id=0x555, data=bytes(3), is_extended_id=False))
+    rig.tick(3)
+    assert rig.status()["e2e_errors"] == 0
+
+
+def test_status_frames_and_status_document(rig: Rig) -> None:
+    active_rig(rig, 3.0)
+    rig.tick(100)
+    rig.flush()
+    assert rig.status_frames and rig.status_frames[-1]["Mode"] == int(Mode.LOCAL)
+    s = rig.status()
+    for key in ("mode", "authority", "fin_angle_deg", "command_deg", "swash_deg", "faults"):
+        assert key in s
+    assert set(s["loop"]) >= {"lateness_p99_us", "overruns"}
+    assert s["authority"] == "LOCAL" and s["command_deg"] == pytest.approx(3.0)
+
+
+def test_shutdown_sends_neutral(rig: Rig) -> None:
+    active_rig(rig, 10.0)
+    rig.tick(100)
+    rig.flush()
+    assert rig.valve[-1][0] == 1
+    rig.loop.shutdown()
+    rig.flush()
+    assert rig.valve[-1] == (0, 0.0)
+    rig.loop.log.drain(lambda e, f: rig.events.append((e, f)))
+    last = rig.events[-1]
+    assert last[0] == "loop_stopped" and last[1]["valve_current_a"] == 0.0
+
+
+def test_lock_step_is_deterministic() -> None:
+    traces = []
+    for _ in range(2):
+        r = Rig()
+        active_rig(r, 12.0)
+        r.tick(500)
+        r.flush()
+        traces.append(list(r.valve))
+        r.close()
+    assert traces[0] == traces[1]

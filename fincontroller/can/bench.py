@@ -21,17 +21,31 @@ from fincontroller.can.codec import LOOP_INPUTS, Codec, CounterMonitor
 from fincontroller.can.ptypair import SocatPtyPair, socat_available
 
 
-def _time(fn: Callable[[], object], n: int) -> tuple[float, float, float]:
+def _time(
+    fn: Callable[[], object],
+    n: int,
+    before: Callable[[], object] | None = None,
+    after: Callable[[], object] | None = None,
+) -> tuple[float, float, float]:
+    """(median, p99, max) µs of ``fn``; ``before``/``after`` run untimed around each call."""
     for _ in range(min(n, 1000)):
+        if before:
+            before()
         fn()
+        if after:
+            after()
     samples = [0] * n
     clock = time.perf_counter_ns
     gc.disable()
     try:
         for i in range(n):
+            if before:
+                before()
             t0 = clock()
             fn()
             samples[i] = clock() - t0
+            if after:
+                after()
     finally:
         gc.enable()
     samples.sort()
@@ -89,28 +103,49 @@ def _cases(codec: Codec) -> list[tuple[str, Callable[[], object]]]:
     ]
 
 
+Case = tuple[str, Callable[[], object], Callable[[], object] | None, Callable[[], object] | None]
+
+
 def _bus_cases(
     codec: Codec, cfg_tx: BusConfig, cfg_rx: BusConfig, label: str
-) -> tuple[list[tuple[str, Callable[[], object]]], Callable[[], None]]:
+) -> tuple[list[Case], Callable[[], None]]:
     tx, rx = ManagedBus(cfg_tx), ManagedBus(cfg_rx, receive=LOOP_INPUTS, codec=codec)
     fin = codec.encode("FinAngleSensor", {"FinAngle": 1.0})
     buf: list = []
 
     def send() -> None:
         tx.send(fin)
-        rx.drain(64, buf)  # keep the queue short; not what is timed in the next case
 
-    def empty_drain() -> None:
+    def wait_one() -> None:  # untimed: make sure the frame sent is there to drain
+        while not _ready(rx):
+            pass
+
+    def drain() -> None:
         rx.drain(16, buf)
+
+    def round_trip() -> None:  # send, then poll until it has arrived (cross-process latency)
+        tx.send(fin)
+        while not rx.drain(16, buf):
+            pass
 
     def close() -> None:
         tx.close()
         rx.close()
 
-    return [
-        (f"ManagedBus.send ({label}) + drain", send),
-        (f"ManagedBus.drain, nothing pending ({label})", empty_drain),
-    ], close
+    cases: list[Case] = [
+        (f"ManagedBus.send ({label})", send, None, drain),
+        (f"ManagedBus.drain, 1 frame pending ({label})", drain, send, None),
+        (f"ManagedBus.drain, nothing pending ({label})", drain, None, None),
+    ]
+    if cfg_tx.interface == "serial":
+        cases[1] = (cases[1][0], drain, lambda: (send(), wait_one()), None)
+        cases.append((f"send -> received, round trip ({label})", round_trip, None, None))
+    return cases, close
+
+
+def _ready(bus: ManagedBus) -> bool:
+    poll = bus._poll  # serial: bytes waiting on the tty
+    return bool(poll.poll(0)) if poll is not None else True
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -132,8 +167,8 @@ def main(args: argparse.Namespace) -> int:
     virtual = BusConfig(interface="virtual", channel=channel)
     cases, close = _bus_cases(codec, virtual, virtual, "virtual")
     try:
-        for name, fn in cases:
-            med, p99, mx = _time(fn, n)
+        for name, fn, before, after in cases:
+            med, p99, mx = _time(fn, n, before, after)
             print(f"{name:52s} {med:10.2f} {p99:9.2f} {mx:9.1f}")
     finally:
         close()
@@ -149,8 +184,8 @@ def main(args: argparse.Namespace) -> int:
                 "serial/socat",
             )
             try:
-                for name, fn in cases:
-                    med, p99, mx = _time(fn, min(n, 5000))
+                for name, fn, before, after in cases:
+                    med, p99, mx = _time(fn, min(n, 5000), before, after)
                     print(f"{name:52s} {med:10.2f} {p99:9.2f} {mx:9.1f}")
             finally:
                 close()

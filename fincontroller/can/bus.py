@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import errno
 import select
+import struct
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -152,6 +153,7 @@ class ManagedBus:
         self.send_failures = 0  # send() calls that returned False (including while down)
         self.recv_errors = 0
         self.open_failures = 0
+        self.invalid_messages = 0  # send() refused by python-can as malformed
         self.reconnects = 0  # successful re-opens after the first open
         self.frames_sent = 0
         self.frames_received = 0
@@ -312,6 +314,14 @@ class ManagedBus:
             return False
         try:
             bus.send(msg, timeout=0)
+        except (ValueError, TypeError, struct.error) as exc:
+            # the message, not the bus, is bad (e.g. serial: a timestamp beyond 32-bit ms):
+            # counted, but not towards taking the bus down
+            self.send_failures += 1
+            self.invalid_messages += 1
+            self.error_count += 1
+            self.last_error = f"invalid message: {type(exc).__name__}: {exc}"
+            return False
         except Exception as exc:
             self.send_failures += 1
             self._error(exc)
@@ -330,6 +340,7 @@ class ManagedBus:
             "send_failures": self.send_failures,
             "recv_errors": self.recv_errors,
             "open_failures": self.open_failures,
+            "invalid_messages": self.invalid_messages,
             "reconnects": self.reconnects,
             "frames_sent": self.frames_sent,
             "frames_received": self.frames_received,

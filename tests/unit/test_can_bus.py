@@ -274,6 +274,13 @@ def test_serial_over_socat_both_directions(pty_pair: SocatPtyPair) -> None:
             {"AliveCounter": 0, "ValveEnable": 1, "ValveCurrent": -2.5},
         )
         assert b.frames_filtered == 1 and a.error_count == b.error_count == 0
+        # a wall-clock timestamp does not fit the serial framing's u32 ms: the message is
+        # refused and counted, the bus stays up
+        stamped = _fin(codec, 1.0)
+        stamped.timestamp = time.time()
+        for _ in range(5):
+            assert not a.send(stamped)
+        assert a.healthy and a.invalid_messages == 5 and a.send(_fin(codec, 1.0))
 
 
 @needs_socat

@@ -140,6 +140,15 @@ def _bus_cases(
     if cfg_tx.interface == "serial":
         cases[1] = (cases[1][0], drain, lambda: (send(), wait_one()), None)
         cases.append((f"send -> received, round trip ({label})", round_trip, None, None))
+    spare = ManagedBus(cfg_tx, open_now=False)
+    cases.append(
+        (
+            f"ManagedBus.reconnect, successful open ({label})",
+            lambda: spare.reconnect(0.0),
+            None,
+            spare.close,
+        )
+    )
     return cases, close
 
 
@@ -168,7 +177,7 @@ def main(args: argparse.Namespace) -> int:
     cases, close = _bus_cases(codec, virtual, virtual, "virtual")
     try:
         for name, fn, before, after in cases:
-            med, p99, mx = _time(fn, n, before, after)
+            med, p99, mx = _time(fn, 300 if "reconnect" in name else n, before, after)
             print(f"{name:52s} {med:10.2f} {p99:9.2f} {mx:9.1f}")
     finally:
         close()
@@ -185,7 +194,8 @@ def main(args: argparse.Namespace) -> int:
             )
             try:
                 for name, fn, before, after in cases:
-                    med, p99, mx = _time(fn, min(n, 5000), before, after)
+                    m = 300 if "reconnect" in name else min(n, 5000)
+                    med, p99, mx = _time(fn, m, before, after)
                     print(f"{name:52s} {med:10.2f} {p99:9.2f} {mx:9.1f}")
             finally:
                 close()

@@ -128,6 +128,34 @@ class NonlinearEso:
         self.x3 = 0.0
         self.d = -self.b * u
 
+    def predict(self, u: float) -> None:
+        """The model part of eq. 30 over one period with applied swashplate ``u``."""
+        ts = self.ts
+        x2, x3 = self.x2, self.x3
+        self.x1 += ts * x2
+        self.x2 = x2 + ts * x3
+        self.x3 = x3 + ts * (self.d - self.a3 * x3 - self.a2 * x2 + self.b * u)
+
+    def correct(self, y: float) -> None:
+        """The correction part of eq. 30 with measured fin angle ``y``."""
+        th = self.theta
+        big_e = th * th * th * (y - self.x1)
+        lam = self.lam
+        k1, k2, k3, k4 = self._k
+        if -lam <= big_e <= lam:
+            s1, s2, s3, s4 = self._lin
+            g1, g2, g3, g4 = big_e * s1, big_e * s2, big_e * s3, big_e * s4
+        else:
+            a1, a2_, a3_, a4 = self._alphas
+            m = abs(big_e)
+            sg = 1.0 if big_e > 0.0 else -1.0
+            g1, g2, g3, g4 = sg * m**a1, sg * m**a2_, sg * m**a3_, sg * m**a4
+        ts = self.ts
+        self.x1 += ts * k1 * g1 / (th * th)
+        self.x2 += ts * k2 * g2 / th
+        self.x3 += ts * k3 * g3
+        self.d += ts * th * k4 * g4
+
     def update(self, y: float, u: float) -> None:
         """One step of eq. 30 with measured fin angle ``y`` and applied swashplate ``u``."""
         th = self.theta

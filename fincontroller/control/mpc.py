@@ -1,0 +1,265 @@
+"""Condensed incremental MPC with disturbance compensation (eq. 23–29, 34–38).
+
+Decision vector η = [ū_0 … ū_{N−1}, v̄_0 … v̄_{N−1}] (eq. 24): swashplate increments ū and the
+"simulated disturbance" increments v̄ that enter the prediction through D̄. The stacked
+prediction X = A_M·x̄(k) + B_M·ū + D_M·v̄ (eq. 25) gives the QP
+
+    min ½ ηᵀHη + gᵀη   s.t.  l ≤ L·η ≤ u,
+
+with H = ΓᵀWΓ + diag(R_M, P_M), Γ = [B_M, D_M], W = diag(Q̄, …, Q̄, S), Q̄ = C̄ᵀQC̄. The stage
+cost is written on the incremental state deviation x̄ − x̄_r, where the reference incremental
+state x̄_r is built from the planner preview (eq. 26) so that C̄·x̄_r = [α*_fr, ω*_fr]; this
+equals ‖E‖²_Q of eq. 23 and lets the terminal cost use the state-space Riccati solution S.
+H and L depend only on the configuration and are built once; per step only
+g = G_x·x̄(k) + G_r·X_r and the bounds change, written into preallocated buffers.
+
+Applied increment (eq. 27, 29, 36): w_0 = ū*_0 + μ,  μ = Φ(v̄*_0 − d̂),  Φ = (B̄ᵀB̄)⁻¹B̄ᵀD̄,
+with d̂ the increment of the ESO's disturbance estimate. For conditioning, the second half of η
+is held in swashplate-equivalent units ṽ = Φ·v̄ (a change of variables: it enters the
+prediction through D̄/Φ, and its weight is P̃ = P/Φ², configured directly as ``p``).
+Constraints on the applied move: magnitude α_sL ≤ u(k−1) + Σ_{i≤j} w_i ≤ α_sU (eq. 34,
+37) and increment ᾱ_sL ≤ w_j ≤ ᾱ_sU (eq. 35, 38). The −Φd̂ term enters the first move only
+(future disturbance increments are predicted to be zero); eq. 38 as typeset adds it to every
+row, which would let every future move exceed the rate limit by the current increment.
+
+Terminal weight. With y = [α, α̇] the incremental state has five components for four degrees
+of freedom: w = Δx1 − Ts·y2 (Euler) is invariant under Ā and not reachable from the inputs, so
+(Ā, B̄) is not stabilisable and the Riccati equation of eq. 23 has no stabilising solution on
+the full state. We solve it on the controllable subspace (Kalman decomposition) and set S = 0
+along the uncontrollable direction; :func:`terminal_weight` verifies the result (closed-loop
+spectral radius < 1, Riccati residual). The law builds x̄(k) with w = 0 exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from fincontroller.control.model import LinearModel
+
+
+@dataclass(frozen=True, slots=True)
+class TerminalWeight:
+    """Riccati terminal weight S and what was checked about it."""
+
+    s: np.ndarray
+    controllable_dim: int
+    closed_loop_radius: float
+    riccati_residual: float
+
+
+def controllable_basis(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis (columns) of the controllable subspace of (A, B)."""
+    n = a.shape[0]
+    blocks = [b]
+    for _ in range(n - 1):
+        blocks.append(a @ blocks[-1])
+    k = np.hstack(blocks)
+    u, sv, _ = np.linalg.svd(k)
+    rank = int(np.sum(sv > tol * sv[0]))
+    return u[:, :rank]
+
+
+def terminal_weight(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> TerminalWeight:
+    """S of S = AᵀSA + Q − AᵀSB(R + BᵀSB)⁻¹BᵀSA on the stabilisable part, verified."""
+    t = controllable_basis(a, b)
+    ac = t.T @ a @ t
+    bc = t.T @ b
+    qc = t.T @ q @ t
+    sc = scipy.linalg.solve_discrete_are(ac, bc, qc, r)
+    sc = 0.5 * (sc + sc.T)
+    gain = np.linalg.solve(r + bc.T @ sc @ bc, bc.T @ sc @ ac)
+    radius = float(np.max(np.abs(np.linalg.eigvals(ac - bc @ gain))))
+    resid = ac.T @ sc @ ac + qc - ac.T @ sc @ bc @ gain - sc
+    rel = float(np.max(np.abs(resid)) / max(1.0, float(np.max(np.abs(sc)))))
+    if not radius < 1.0:
+        raise ValueError(f"Riccati terminal weight is not stabilising (radius {radius:.6f})")
+    if rel > 1e-6:
+        raise ValueError(f"Riccati equation not solved accurately (residual {rel:.2e})")
+    s = t @ sc @ t.T
+    return TerminalWeight(0.5 * (s + s.T), t.shape[1], radius, rel)
+
+
+@dataclass(frozen=True, slots=True)
+class MpcSpec:
+    """Horizon, weights (eq. 23) and swashplate limits (eq. 34–35), SI units."""
+
+    horizon: int
+    q_angle: float
+    q_rate: float
+    r: float  # R, per rad² of swashplate increment
+    p: float  # P̃ = P/Φ², per rad² of swashplate-equivalent disturbance increment Φ·v̄
+    u_min: float
+    u_max: float
+    du_min: float
+    du_max: float
+
+
+class CondensedMpc:
+    """The QP data of eq. 25 for one configuration, plus per-step g and bound updates."""
+
+    def __init__(self, model: LinearModel, spec: MpcSpec) -> None:
+        n = spec.horizon
+        if n < 1:
+            raise ValueError("horizon must be at least 1")
+        if not (spec.u_min < spec.u_max and spec.du_min < spec.du_max):
+            raise ValueError("swashplate limits must have min < max")
+        a, b, d, c = model.a, model.b, model.d, model.c
+        nx = a.shape[0]
+        self.spec = spec
+        self.n = n
+        self.nx = nx
+        self.phi = float(np.linalg.solve(b.T @ b, b.T @ d)[0, 0])  # Φ of eq. 36
+        q = np.diag([spec.q_angle, spec.q_rate])
+        qbar = c.T @ q @ c
+        rn = np.diag([spec.r, spec.p])  # R_n of eq. 41
+        self.terminal = terminal_weight(a, np.hstack([b, d / self.phi]), qbar, rn)
+        # Prediction matrices of eq. 25.
+        apow = [np.eye(nx)]
+        for _ in range(n):
+            apow.append(a @ apow[-1])
+        a_m = np.vstack(apow[1:])
+        b_m = np.zeros((n * nx, n))
+        d_m = np.zeros((n * nx, n))
+        d = d / self.phi  # ṽ = Φ·v̄
+        for i in range(n):
+            for j in range(i + 1):
+                b_m[i * nx : (i + 1) * nx, j] = (apow[i - j] @ b)[:, 0]
+                d_m[i * nx : (i + 1) * nx, j] = (apow[i - j] @ d)[:, 0]
+        w = np.zeros((n * nx, n * nx))
+        for i in range(n - 1):
+            w[i * nx : (i + 1) * nx, i * nx : (i + 1) * nx] = qbar
+        w[(n - 1) * nx :, (n - 1) * nx :] = self.terminal.s
+        gam = np.hstack([b_m, d_m])
+        h = gam.T @ w @ gam + np.diag(np.r_[np.full(n, spec.r), np.full(n, spec.p)])
+        self.H = np.ascontiguousarray(0.5 * (h + h.T))
+        self.Gx = np.ascontiguousarray(gam.T @ w @ a_m)
+        self.Gr = np.ascontiguousarray(-gam.T @ w)
+        self.A_M, self.B_M, self.D_M, self.W = a_m, b_m, d_m, w
+        cho = scipy.linalg.cho_factor(self.H)
+        self.K_unc = np.ascontiguousarray(-scipy.linalg.cho_solve(cho, np.eye(2 * n)))
+        # Constraint matrix L (eq. 37, 38): rows 0…N−1 magnitude, N…2N−1 increment.
+        tri = np.tril(np.ones((n, n)))
+        eye = np.eye(n)
+        self.L = np.ascontiguousarray(np.block([[tri, tri], [eye, eye]]))
+        # Per-step buffers.
+        self.g = np.zeros(2 * n)
+        self.lb = np.zeros(2 * n)
+        self.ub = np.zeros(2 * n)
+        self._tmp = np.zeros(2 * n)
+
+    @property
+    def n_var(self) -> int:
+        return 2 * self.n
+
+    def update(self, xbar: np.ndarray, xref: np.ndarray, u_prev: float, dhat: float) -> None:
+        """Write g (from x̄(k) and the stacked reference X_r) and the bounds for this step."""
+        np.dot(self.Gx, xbar, out=self.g)
+        np.dot(self.Gr, xref, out=self._tmp)
+        self.g += self._tmp
+        n = self.n
+        s = self.spec
+        shift = self.phi * dhat
+        self.lb[:n] = s.u_min - u_prev + shift
+        self.ub[:n] = s.u_max - u_prev + shift
+        self.lb[n:] = s.du_min
+        self.ub[n:] = s.du_max
+        self.lb[n] += shift
+        self.ub[n] += shift
+
+    def unconstrained(self, out: np.ndarray) -> None:
+        """η = −H⁻¹g, the closed-form optimum when no constraint binds."""
+        np.dot(self.K_unc, self.g, out=out)
+
+    def violation(self, eta: np.ndarray, work: np.ndarray, work2: np.ndarray) -> float:
+        """max(L·η − u, l − L·η) ≤ 0 when feasible; in place, inf for non-finite η."""
+        np.dot(self.L, eta, out=work)
+        np.subtract(work, self.ub, out=work2)
+        hi = work2.max()
+        np.subtract(self.lb, work, out=work2)
+        lo = work2.max()
+        m = hi if hi > lo else lo
+        return float(m) if math.isfinite(m) else math.inf
+
+    def first_move(self, eta: np.ndarray, dhat: float) -> float:
+        """w_0 = ū*_0 + Φ(v̄*_0 − d̂) = ū*_0 + ṽ*_0 − Φd̂ (eq. 27, 29)."""
+        return float(eta[0] + eta[self.n] - self.phi * dhat)
+
+
+class MpcSolver:
+    """One constrained MPC solve per step: skip, solve, check, or fall back — never raise.
+
+    1. The unconstrained optimum η = −H⁻¹g is computed; if it satisfies every constraint it is
+       the QP's solution and the QP is skipped.
+    2. Otherwise the backend solves (warm). Its answer is accepted only when it reports
+       optimality *and* is finite *and* violates no constraint by more than ``feas_tol``.
+    3. A failed, over-budget (iteration cap) or rejected solve falls back to the
+       unconstrained η, whose first move the caller clips to the limits; it is counted.
+    """
+
+    __slots__ = (
+        "_w1",
+        "_w2",
+        "backend",
+        "eta",
+        "eta_unc",
+        "failures_in_row",
+        "fallbacks",
+        "feas_tol",
+        "iterations",
+        "last_fallback",
+        "mpc",
+        "skipped",
+        "solves",
+    )
+
+    def __init__(self, mpc: CondensedMpc, backend: object, feas_tol: float = 1e-7) -> None:
+        self.mpc = mpc
+        self.backend = backend
+        self.feas_tol = feas_tol
+        nv = mpc.n_var
+        self.eta = np.zeros(nv)
+        self.eta_unc = np.zeros(nv)
+        self._w1 = np.zeros(nv)
+        self._w2 = np.zeros(nv)
+        self.iterations = 0
+        self.skipped = False
+        self.last_fallback = False
+        self.solves = 0
+        self.fallbacks = 0
+        self.failures_in_row = 0
+
+    def solve(self) -> bool:
+        """Solve the QP prepared by ``mpc.update``; True unless the fallback was taken."""
+        mpc = self.mpc
+        mpc.unconstrained(self.eta_unc)
+        self.iterations = 0
+        if mpc.violation(self.eta_unc, self._w1, self._w2) <= self.feas_tol:
+            self.eta[:] = self.eta_unc
+            self.skipped = True
+            self.last_fallback = False
+            self.failures_in_row = 0
+            return True
+        self.skipped = False
+        self.solves += 1
+        try:
+            be = self.backend
+            ok = bool(be.solve(mpc.g, mpc.lb, mpc.ub))  # type: ignore[attr-defined]
+            self.iterations = int(be.iterations)  # type: ignore[attr-defined]
+            x = be.x  # type: ignore[attr-defined]
+            ok = ok and mpc.violation(x, self._w1, self._w2) <= self.feas_tol
+        except Exception:  # a solver failure never raises into the loop
+            ok = False
+        if ok:
+            self.eta[:] = x
+            self.failures_in_row = 0
+            self.last_fallback = False
+            return True
+        self.eta[:] = self.eta_unc
+        self.fallbacks += 1
+        self.failures_in_row += 1
+        self.last_fallback = True
+        return False

@@ -115,6 +115,25 @@ def test_virtual_filters_from_receive_names() -> None:
         assert rx.frames_filtered == 4
 
 
+def test_recv_nowait_skips_filtered_frames_and_drain_is_bounded() -> None:
+    codec = Codec()
+    cfg = _virtual()
+    with ManagedBus(cfg) as tx, ManagedBus(cfg, receive=["FinAngleSensor"], codec=codec) as rx:
+        tx.send(_status(codec))
+        tx.send(_fin(codec, 2.0))
+        msg = rx.recv_nowait()
+        assert msg is not None and codec.decode(msg)[1]["FinAngle"] == 2.0
+        for _ in range(100):  # a flood of frames nobody asked for
+            tx.send(_status(codec))
+        tx.send(_fin(codec, 3.0))
+        assert rx.drain(2) == []  # gives up after 4 * max_frames reads
+        assert rx.frames_filtered == 1 + 8
+        got = []
+        for _ in range(30):
+            got += rx.drain(2)
+        assert [codec.decode(m)[1]["FinAngle"] for m in got] == [3.0]
+
+
 def test_open_bus_sets_python_can_filters() -> None:
     codec = Codec()
     cfg = _virtual()

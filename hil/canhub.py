@@ -1,0 +1,209 @@
+"""A CAN bus for N processes on a kernel without CAN: python-can ``serial`` over ptys.
+
+A socat pty pair is a cable between exactly two endpoints; a HIL rig has three nodes (plant,
+controller, central control unit) and tests add a fourth (garbage, flood). The hub owns the
+master side of one pseudo-terminal per port and forwards every frame it reads on one port to
+all the others, as a CAN bus would (a sender does not receive its own frame). Each node opens
+its port's slave — published under a stable symlink, ``DIR/port0``, ``DIR/port1``… — with
+``can.interface: serial``. Because the hub keeps the masters, a node may close its port and
+open it again (a killed and restarted plant) without the others noticing anything but the
+silence.
+
+Frames are python-can's serial framing: ``0xAA | timestamp u32 | dlc u8 | id u32 | data |
+0xBB``. Bytes that do not form a frame are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import os
+import select
+import signal
+import sys
+import threading
+import time
+import tty
+from pathlib import Path
+
+START, END = 0xAA, 0xBB
+HEADER = 10  # start, timestamp (4), dlc, id (4)
+
+
+class _Port:
+    __slots__ = ("buf", "connected", "dropped_bytes", "fd", "frames_in", "link", "path")
+
+    def __init__(self, fd: int, path: str, link: Path) -> None:
+        self.fd = fd
+        self.path = path
+        self.link = link
+        self.buf = bytearray()
+        self.connected = False
+        self.frames_in = 0
+        self.dropped_bytes = 0
+
+
+def split_frames(buf: bytearray) -> tuple[list[bytes], int]:
+    """Cut complete serial-framed CAN frames off the front of ``buf`` (in place).
+
+    Returns the frames and the number of garbage bytes skipped.
+    """
+    frames: list[bytes] = []
+    skipped = 0
+    i = 0
+    n = len(buf)
+    while i < n:
+        if buf[i] != START:
+            i += 1
+            skipped += 1
+            continue
+        if n - i < HEADER + 1:
+            break
+        dlc = buf[i + 5]
+        if dlc > 8:
+            i += 1
+            skipped += 1
+            continue
+        size = HEADER + dlc + 1
+        if n - i < size:
+            break
+        if buf[i + size - 1] != END:
+            i += 1
+            skipped += 1
+            continue
+        frames.append(bytes(buf[i : i + size]))
+        i += size
+    del buf[:i]
+    return frames, skipped
+
+
+class SerialCanHub:
+    """The hub; :meth:`start` runs it in a daemon thread, :meth:`stop` ends it."""
+
+    def __init__(self, ports: int, link_dir: str | os.PathLike[str]) -> None:
+        if ports < 2:
+            raise ValueError("a bus needs at least two ports")
+        self.link_dir = Path(link_dir)
+        self.link_dir.mkdir(parents=True, exist_ok=True)
+        self.ports: list[_Port] = []
+        for i in range(ports):
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            path = os.ttyname(slave)
+            os.close(slave)  # nodes open it; until then the master reads EIO
+            os.set_blocking(master, False)
+            link = self.link_dir / f"port{i}"
+            with contextlib.suppress(FileNotFoundError):
+                link.unlink()
+            link.symlink_to(path)
+            self.ports.append(_Port(master, path, link))
+        self.frames_forwarded = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def links(self) -> list[str]:
+        return [str(p.link) for p in self.ports]
+
+    def start(self) -> SerialCanHub:
+        self._thread = threading.Thread(target=self.run, name="can-hub", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for p in self.ports:
+            with contextlib.suppress(OSError):
+                os.close(p.fd)
+            with contextlib.suppress(OSError):
+                p.link.unlink()
+
+    def __enter__(self) -> SerialCanHub:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _read(self, port: _Port) -> bytes | None:
+        """Bytes from a port; None when no node has it open."""
+        try:
+            return os.read(port.fd, 65536)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            if exc.errno == errno.EIO:
+                return None
+            raise
+
+    def _write(self, port: _Port, data: bytes) -> None:
+        try:
+            os.write(port.fd, data)
+        except BlockingIOError:
+            pass  # the node is not reading: like a full receive queue, the frame is lost
+        except OSError as exc:
+            if exc.errno != errno.EIO:
+                raise
+            port.connected = False
+
+    def run(self) -> None:
+        poll = select.poll()
+        registered: set[int] = set()
+        next_probe = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_probe:  # find ports whose node (re)appeared
+                next_probe = now + 0.02
+                for p in self.ports:
+                    if not p.connected and self._read(p) is not None:
+                        p.connected = True
+                        p.buf.clear()
+                    if p.connected and p.fd not in registered:
+                        poll.register(p.fd, select.POLLIN)
+                        registered.add(p.fd)
+            events = poll.poll(5)
+            for fd, _ in events:
+                port = next(p for p in self.ports if p.fd == fd)
+                data = self._read(port)
+                if data is None:
+                    port.connected = False
+                    poll.unregister(fd)
+                    registered.discard(fd)
+                    continue
+                if not data:
+                    continue
+                port.buf += data
+                frames, skipped = split_frames(port.buf)
+                port.dropped_bytes += skipped
+                if not frames:
+                    continue
+                port.frames_in += len(frames)
+                blob = b"".join(frames)
+                for other in self.ports:
+                    if other is not port and other.connected:
+                        self._write(other, blob)
+                self.frames_forwarded += len(frames)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ports", type=int, default=3, help="number of nodes on the bus")
+    p.add_argument("--dir", default="/tmp/fin-can", help="folder for the port symlinks")
+
+
+def main(args: argparse.Namespace) -> int:
+    hub = SerialCanHub(args.ports, args.dir)
+    print(" ".join(hub.links), flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with hub:
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="python -m hil.canhub", description=__doc__)
+    add_arguments(parser)
+    sys.exit(main(parser.parse_args()))

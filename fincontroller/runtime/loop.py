@@ -51,6 +51,7 @@ from fincontroller.service_config import ServiceConfig, speed_limit_rad, supervi
 
 DEG = math.pi / 180.0
 MAX_FRAMES_PER_TICK = 64
+STATUS_WINDOW = 1000  # ticks over which status reports lateness percentiles
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 
 
@@ -203,6 +204,14 @@ class Ring:
         data = self.buf.tolist()
         return data[:n] if n < self.size else data
 
+    def last(self, n: int) -> list[int]:
+        """The newest ``n`` samples (fewer if not yet recorded), in no particular order."""
+        n = min(n, self.count)
+        i = self.idx
+        if n <= i:
+            return self.buf[i - n : i].tolist()
+        return self.buf[:i].tolist() + self.buf[self.size - (n - i) :].tolist()
+
 
 def percentiles_us(values: list[int]) -> dict[str, float | None]:
     """p50/p99/max in µs of ns samples (nearest-rank)."""
@@ -292,6 +301,7 @@ class ControlLoop:
         self.ticks = 0
         self.overruns = 0
         self.overruns_in_row = 0
+        self.lateness_max_ns = 0
         self.missed_ticks = 0
         self.fin_deadline_misses = 0
         self.ccu_lost = 0
@@ -343,7 +353,10 @@ class ControlLoop:
         period = self.period_ns
         clock.sleep_until(deadline)
         start = clock.monotonic_ns()
-        self.lateness.add(start - deadline)
+        late = start - deadline
+        self.lateness.add(late)
+        if late > self.lateness_max_ns:
+            self.lateness_max_ns = late
         self.step(start, deadline)
         end = clock.monotonic_ns()
         deadline += period
@@ -706,9 +719,8 @@ class ControlLoop:
         n = min(ring.count, window or self._diag_every)
         if n == 0:
             return 0
-        i = ring.idx
-        buf = ring.buf
-        vals = sorted(buf[(i - k - 1) % ring.size] for k in range(n))
+        vals = ring.last(n)
+        vals.sort()
         return vals[min(n - 1, math.ceil(0.99 * n) - 1)]
 
     def _publish(self, now: int) -> None:
@@ -754,9 +766,10 @@ class ControlLoop:
             for f in self.sup.faults
             if f.name not in names and f.last_seen_ns >= 0 and now - f.last_seen_ns <= hold_ns
         ]
-        lat = self.lateness.values()
+        # a window of recent ticks only: sorting holds the GIL, and the loop needs it
+        lat = self.lateness.last(STATUS_WINDOW)
         lat_p = percentiles_us(lat)
-        fin_p = percentiles_us(self.fin_step.values())
+        fin_p = percentiles_us(self.fin_step.last(STATUS_WINDOW // self.servo.decimation))
         mode = s["mode"]
         return {
             "mode": mode.name if isinstance(mode, Mode) else "INIT",
@@ -790,6 +803,7 @@ class ControlLoop:
                 "lateness_p50_us": lat_p["p50"],
                 "lateness_p99_us": lat_p["p99"],
                 "lateness_max_us": lat_p["max"],
+                "lateness_max_since_start_us": round(self.lateness_max_ns / 1000.0, 1),
                 "overruns": s["overruns"],
                 "missed_ticks": s["missed_ticks"],
                 "fin_step_p99_us": fin_p["p99"],

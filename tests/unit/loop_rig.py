@@ -203,3 +203,43 @@ class Rig:
         close = getattr(self.loop.bus, "close", None)
         if close is not None:
             close()
+
+
+class LiveRig:
+    """A Rig ticking in a background thread (≈ real time) behind a ControlServer."""
+
+    def __init__(self, socket_path: str, overrides: list[str] | tuple[str, ...] = ()) -> None:
+        import threading
+
+        from fincontroller.runtime.control_socket import ControlServer
+
+        self.rig = Rig(overrides)
+        self.rig.script.send_ccu = True
+        self.path = socket_path
+        self.server = ControlServer(socket_path, self.rig.loop)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        import time
+
+        while not self._stop.is_set():
+            with self._lock:
+                self.rig.tick()
+            time.sleep(0.0002)
+
+    def __enter__(self) -> LiveRig:
+        self.rig.loop.running = True
+        self.server.start()
+        self._thread.start()
+        return self
+
+    def paused(self) -> Any:
+        return self._lock
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+        self.rig.close()

@@ -1,0 +1,216 @@
+"""``finctl``: the operator's command line for the fincontroller service.
+
+Talks newline-delimited JSON to the service's Unix socket (``service.socket``; default
+``$FINCTL_SOCKET`` or ``/run/fincontroller/control.sock``). Exit status: 0 done,
+1 refused by the service (the reason is printed), 2 daemon unreachable or bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import sys
+import time
+from typing import Any, TextIO
+
+DEFAULT_SOCKET = "/run/fincontroller/control.sock"
+EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE = 0, 1, 2
+
+
+class Unreachable(Exception):  # noqa: N818 - reads better at the call site
+    """The daemon could not be reached or answered nonsense."""
+
+
+class Client:
+    """One connection to the control socket; ``call(doc)`` sends a request, returns the answer."""
+
+    def __init__(self, path: str, timeout_s: float = 3.0) -> None:
+        self.path = path
+        self.timeout_s = timeout_s
+        self._sock: socket.socket | None = None
+        self._buf = b""
+
+    def connect(self) -> None:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(self.timeout_s)
+        try:
+            s.connect(self.path)
+        except OSError as exc:
+            s.close()
+            hint = " (is the service running?)" if not isinstance(exc, PermissionError) else ""
+            if isinstance(exc, PermissionError):
+                hint = " (are you in the service's group?)"
+            raise Unreachable(
+                f"cannot reach fincontroller at {self.path}: {exc.strerror or exc}{hint}"
+            ) from None
+        self._sock = s
+
+    def call(self, doc: dict[str, Any]) -> dict[str, Any]:
+        if self._sock is None:
+            self.connect()
+        assert self._sock is not None
+        try:
+            self._sock.sendall((json.dumps(doc) + "\n").encode())
+            while b"\n" not in self._buf:
+                chunk = self._sock.recv(65536)
+                if not chunk:
+                    raise Unreachable("fincontroller closed the connection")
+                self._buf += chunk
+        except TimeoutError:
+            raise Unreachable(f"fincontroller did not answer within {self.timeout_s:g} s") from None
+        except OSError as exc:
+            raise Unreachable(f"connection to fincontroller failed: {exc}") from None
+        line, _, self._buf = self._buf.partition(b"\n")
+        try:
+            answer = json.loads(line)
+        except ValueError:
+            raise Unreachable(f"fincontroller sent something that is not JSON: {line!r}") from None
+        if not isinstance(answer, dict):
+            raise Unreachable("fincontroller sent an answer that is not an object")
+        return answer
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="finctl", description=__doc__.split("\n\n")[0])
+    p.add_argument(
+        "--socket",
+        default=os.environ.get("FINCTL_SOCKET", DEFAULT_SOCKET),
+        help="control socket of the service (default: $FINCTL_SOCKET or %(default)s)",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    st = sub.add_parser("status", help="mode, authority, angles, faults, loop timing")
+    st.add_argument("--json", action="store_true", help="the full status document as JSON")
+    m = sub.add_parser("mode", help="request a mode")
+    m.add_argument(
+        "mode", help="standby | park | conventional | zero_speed | local (see docs/operator.md)"
+    )
+    a = sub.add_parser("authority", help="take (local) or hand back (remote) control")
+    a.add_argument("authority", choices=("local", "remote"))
+    sp = sub.add_parser("setpoint", help="fin angle setpoint in degrees (LOCAL mode)")
+    sp.add_argument("deg", type=float)
+    f = sub.add_parser("faults", help="every fault: level, count, first/last seen, latched")
+    f.add_argument("--json", action="store_true")
+    sub.add_parser("reset", help="reset a latched FAULT (only once its cause is gone)")
+    w = sub.add_parser("watch", help="live view of the status (Ctrl-C to leave)")
+    w.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
+    w.add_argument("--count", type=int, default=0, help="stop after N refreshes (0: never)")
+    return p
+
+
+def format_status(s: dict[str, Any]) -> str:
+    lp = s.get("loop", {})
+    faults = ", ".join(s.get("faults") or []) or "none"
+    warn = ", ".join(s.get("recent_warnings") or [])
+    lines = [
+        f"mode         {s.get('mode')}   authority {s.get('authority')}   "
+        f"controller {s.get('controller')}",
+        f"fin angle    {s.get('fin_angle_deg'):8.2f} deg   command {s.get('command_deg'):8.2f} deg"
+        f"   limit {s.get('limit_deg'):6.2f} deg",
+        f"swashplate   {s.get('swash_deg'):8.2f} deg   setpoint {s.get('swash_setpoint_deg'):7.2f}"
+        f" deg   valve {s.get('valve_ma'):7.3f} mA",
+        f"ship speed   {s.get('ship_speed_kn'):6.2f} kn   CCU command "
+        f"{s.get('ccu', {}).get('command_deg', 0.0):7.2f} deg "
+        f"({'fresh' if s.get('ccu', {}).get('fresh') else 'absent'})",
+        f"faults       {faults}" + (f"   (recent warnings: {warn})" if warn else ""),
+        f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
+        f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "
+        f"overruns {lp.get('overruns')}",
+    ]
+    return "\n".join(lines)
+
+
+def format_faults(doc: dict[str, Any]) -> str:
+    rows = [f"{'fault':<22} {'level':<8} {'count':>5} {'trips':>5} {'first(s)':>9} latched"]
+    for name, f in doc.get("faults", {}).items():
+        first = f.get("first_seen_s")
+        rows.append(
+            f"{name:<22} {f.get('level'):<8} {f.get('count'):>5} {f.get('trips'):>5} "
+            f"{'-' if first is None else f'{first:.3f}':>9} {'yes' if f.get('latched') else ''}"
+        )
+    return "\n".join(rows)
+
+
+def _print_answer(answer: dict[str, Any], out: TextIO, err: TextIO) -> int:
+    if answer.get("ok"):
+        extra = f" ({answer['reason']})" if answer.get("reason") else ""
+        print(
+            f"ok: mode {answer.get('mode')}, authority {answer.get('authority')}{extra}", file=out
+        )
+        return EXIT_OK
+    print(f"finctl: {answer.get('error', 'refused')}", file=err)
+    return EXIT_REFUSED
+
+
+def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    out = out or sys.stdout
+    err = err or sys.stderr
+    client = Client(args.socket)
+    try:
+        if args.command == "status":
+            ans = client.call({"cmd": "status"})
+            if not ans.get("ok"):
+                return _print_answer(ans, out, err)
+            s = ans["status"]
+            print(json.dumps(s, indent=2) if args.json else format_status(s), file=out)
+            return EXIT_OK
+        if args.command == "faults":
+            ans = client.call({"cmd": "faults"})
+            if not ans.get("ok"):
+                return _print_answer(ans, out, err)
+            doc = {k: v for k, v in ans.items() if k != "ok"}
+            print(json.dumps(doc, indent=2) if args.json else format_faults(doc), file=out)
+            return EXIT_OK
+        if args.command == "mode":
+            return _print_answer(client.call({"cmd": "mode", "mode": args.mode}), out, err)
+        if args.command == "authority":
+            doc = {"cmd": "authority", "authority": args.authority}
+            return _print_answer(client.call(doc), out, err)
+        if args.command == "setpoint":
+            return _print_answer(client.call({"cmd": "setpoint", "deg": args.deg}), out, err)
+        if args.command == "reset":
+            return _print_answer(client.call({"cmd": "reset"}), out, err)
+        if args.command == "watch":
+            return _watch(client, args, out)
+    except Unreachable as exc:
+        print(f"finctl: {exc}", file=err)
+        return EXIT_UNREACHABLE
+    finally:
+        client.close()
+    return EXIT_UNREACHABLE  # pragma: no cover - argparse guarantees a known command
+
+
+def _watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
+    tty = out.isatty()
+    n = 0
+    try:
+        while True:
+            ans = client.call({"cmd": "status"})
+            text = format_status(ans["status"]) if ans.get("ok") else ans.get("error", "?")
+            stamp = time.strftime("%H:%M:%S")
+            if tty:
+                out.write("\x1b[H\x1b[2J")  # home + clear screen
+            out.write(f"finctl watch  {args.socket}  {stamp}\n{text}\n")
+            if not tty:
+                out.write("\n")
+            out.flush()
+            n += 1
+            if args.count and n >= args.count:
+                return EXIT_OK
+            time.sleep(max(0.05, args.interval))
+    except KeyboardInterrupt:
+        return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""Operator control socket: newline-delimited JSON over a Unix stream socket (``finctl``).
+
+Runs in non-real-time threads. A request is one JSON object per line, the answer one JSON
+object per line; a connection may carry any number of requests::
+
+    {"cmd": "status"}                     -> {"ok": true, "status": {...}}
+    {"cmd": "faults"}                     -> {"ok": true, "faults": {...}, "now_s": ...}
+    {"cmd": "mode", "mode": "park"}       -> {"ok": true|false, "reason": "...", "mode": "PARK"}
+    {"cmd": "authority", "authority": "local"}
+    {"cmd": "setpoint", "deg": 12.5}
+    {"cmd": "reset"}
+
+Commands that change state are queued to the loop (:meth:`ControlLoop.submit`) and answered
+once the loop has applied them at a tick boundary. ``ok`` false always comes with ``error``.
+The socket file is created with mode 0660 (owner and group only), optionally chgrp'ed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import grp
+import json
+import math
+import os
+import socketserver
+import stat
+import threading
+from pathlib import Path
+from typing import Any
+
+from fincontroller.runtime.loop import ControlLoop, Request
+from fincontroller.runtime.modes import Authority, parse_mode
+
+SOCKET_MODE = 0o660
+ANSWER_TIMEOUT_S = 1.0
+MAX_LINE = 4096
+
+
+class Dispatcher:
+    """Turns one request object into one answer object (no I/O; testable alone)."""
+
+    def __init__(self, loop: ControlLoop, answer_timeout_s: float = ANSWER_TIMEOUT_S) -> None:
+        self.loop = loop
+        self.answer_timeout_s = answer_timeout_s
+
+    def handle(self, doc: Any) -> dict[str, Any]:
+        if not isinstance(doc, dict) or not isinstance(doc.get("cmd"), str):
+            return _err('a request is a JSON object with a "cmd" string')
+        cmd = doc["cmd"]
+        try:
+            if cmd == "status":
+                return {"ok": True, "status": self.loop.status()}
+            if cmd == "faults":
+                return {"ok": True, **self.loop.faults_detail()}
+            if cmd == "mode":
+                return self._submit(Request("mode", parse_mode(str(doc.get("mode", "")))))
+            if cmd == "authority":
+                text = str(doc.get("authority", "")).strip().upper()
+                if text not in Authority.__members__:
+                    return _err(f"authority must be local or remote, got {doc.get('authority')!r}")
+                return self._submit(Request("authority", Authority[text]))
+            if cmd == "setpoint":
+                deg = doc.get("deg")
+                if isinstance(deg, bool) or not isinstance(deg, (int, float)):
+                    return _err(f"setpoint needs a number of degrees, got {deg!r}")
+                if not math.isfinite(deg):
+                    return _err("setpoint must be finite")
+                return self._submit(Request("setpoint", math.radians(deg)))
+            if cmd == "reset":
+                return self._submit(Request("reset"))
+        except ValueError as exc:
+            return _err(str(exc))
+        return _err(f"unknown command {cmd!r} (status, faults, mode, authority, setpoint, reset)")
+
+    def _submit(self, req: Request) -> dict[str, Any]:
+        loop = self.loop
+        if loop.stopping or not loop.running:
+            return _err("the controller loop is not running (starting or stopping)")
+        loop.submit(req)
+        if not req.done.wait(self.answer_timeout_s):
+            return _err(f"the controller loop did not answer within {self.answer_timeout_s:g} s")
+        out: dict[str, Any] = {
+            "ok": req.accepted,
+            "reason": req.reason,
+            "mode": loop.modes.mode.name,
+            "authority": loop.modes.authority.name,
+        }
+        if not req.accepted:
+            out["error"] = f"refused: {req.reason}"
+        return out
+
+
+def _err(text: str) -> dict[str, Any]:
+    return {"ok": False, "error": text}
+
+
+class _Handler(socketserver.StreamRequestHandler):
+    server: _Server
+
+    def handle(self) -> None:
+        while True:
+            try:
+                line = self.rfile.readline(MAX_LINE + 1)
+            except OSError:
+                return
+            if not line:
+                return
+            if len(line) > MAX_LINE:
+                answer = _err(f"request longer than {MAX_LINE} bytes")
+            else:
+                try:
+                    doc = json.loads(line)
+                except ValueError as exc:
+                    answer = _err(f"not JSON: {exc}")
+                else:
+                    answer = self.server.dispatcher.handle(doc)
+            try:
+                self.wfile.write((json.dumps(answer, separators=(",", ":")) + "\n").encode())
+                self.wfile.flush()
+            except OSError:
+                return
+
+
+class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
+    daemon_threads = True
+    allow_reuse_address = False
+
+    def __init__(self, path: str, dispatcher: Dispatcher) -> None:
+        self.dispatcher = dispatcher
+        super().__init__(path, _Handler, bind_and_activate=False)
+
+
+class ControlServer:
+    """The socket server in a background thread; :meth:`start` binds (0660), :meth:`stop`."""
+
+    def __init__(self, path: str | Path, loop: ControlLoop, group: str | None = None) -> None:
+        self.path = Path(path)
+        self.group = group
+        self.dispatcher = Dispatcher(loop)
+        self._server: _Server | None = None
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Bind and listen; OSError (e.g. the directory is missing) propagates to the caller."""
+        p = self.path
+        if p.exists() or p.is_symlink():
+            if not stat.S_ISSOCK(p.lstat().st_mode):
+                raise OSError(f"{p} exists and is not a socket")
+            p.unlink()  # stale socket from a previous run
+        server = _Server(str(p), self.dispatcher)
+        old = os.umask(0o117)  # the socket node is created 0660 from the start
+        try:
+            server.server_bind()
+        finally:
+            os.umask(old)
+        os.chmod(p, SOCKET_MODE)
+        if self.group is not None:
+            os.chown(p, -1, grp.getgrnam(self.group).gr_gid)
+        server.server_activate()
+        self._server = server
+        self._thread = threading.Thread(
+            target=server.serve_forever, kwargs={"poll_interval": 0.05}, name="fin-ctl", daemon=True
+        )
+        self._thread.start()
+
+    def stop(self) -> None:
+        server, self._server = self._server, None
+        if server is None:
+            return
+        server.shutdown()
+        server.server_close()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()

@@ -1,0 +1,238 @@
+"""``fincontroller run --config FILE [--set KEY=VALUE]…``: the controller service (daemon).
+
+Start-up: validate the configuration (a bad key or value names the key; exit 2 before the
+bus is touched), build the codec, the fin servo and the bus, open the operator socket
+(0660), start the real-time loop in its own thread (real-time settings applied there and
+reported), then ``READY=1``. While running: ``STATUS=`` once a second, ``WATCHDOG=1`` only
+while the loop is healthy (its tick counter advances and it is not in an overrun streak).
+SIGTERM/SIGINT: the loop stops at the next tick boundary, writes the valve to neutral,
+sends a final status, and the process exits 0 well within 1 s.
+
+Logs: structlog, JSON lines on stdout (for journald); the console renderer on a tty.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import structlog
+
+from fincontroller.settings import ConfigError
+
+EXIT_CONFIG = 2
+SWITCH_INTERVAL_S = 1e-4
+EXIT_STARTUP = 1
+LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING}
+LEVELS["error"] = logging.ERROR
+WARNING_EVENTS = frozenset({"fault_trip", "ccu_lost", "realtime_not_applied", "bus_down"})
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, metavar="FILE", help="service YAML")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="override a configuration key (dotted), repeatable",
+    )
+    parser.add_argument(
+        "--check", action="store_true", help="validate the configuration and exit (0 if valid)"
+    )
+
+
+def configure_logging(level: str, fmt: str) -> structlog.typing.FilteringBoundLogger:
+    console = fmt == "console" or (fmt == "auto" and sys.stdout.isatty())
+    renderer: Any = (
+        structlog.dev.ConsoleRenderer() if console else structlog.processors.JSONRenderer()
+    )
+    structlog.configure(
+        processors=[
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(LEVELS[level]),
+        logger_factory=structlog.PrintLoggerFactory(sys.stdout),
+        cache_logger_on_first_use=False,
+    )
+    return structlog.get_logger("fincontroller")
+
+
+def main(args: argparse.Namespace) -> int:
+    # -- 1. configuration: nothing is opened before it is known to be valid
+    from fincontroller.service_config import controller_config, load_service_config
+
+    try:
+        cfg = load_service_config(args.config, args.overrides)
+        ccfg = controller_config(cfg)
+    except ConfigError as exc:
+        print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.check:
+        print(f"fincontroller: configuration {args.config} is valid")
+        return 0
+
+    log = configure_logging(cfg.service.log_level, cfg.service.log_format)
+    return Service(cfg, ccfg, log).run()
+
+
+class Service:
+    """Owns the threads and objects of one daemon run."""
+
+    def __init__(self, cfg: Any, ccfg: Any, log: Any) -> None:
+        self.cfg = cfg
+        self.ccfg = ccfg
+        self.log = log
+        self.stop = threading.Event()
+        self.rt_report: list[dict[str, object]] = []
+        self.loop_error: BaseException | None = None
+
+    def _sink(self, event: str, fields: dict[str, Any]) -> None:
+        level = "warning" if event in WARNING_EVENTS else "info"
+        getattr(self.log, level)(event, **fields)
+
+    def run(self) -> int:
+        from fincontroller.can.bus import ManagedBus
+        from fincontroller.can.codec import LOOP_INPUTS, Codec
+        from fincontroller.control.registry import build_fin_servo
+        from fincontroller.runtime.control_socket import ControlServer
+        from fincontroller.runtime.logqueue import LogQueue
+        from fincontroller.runtime.loop import ControlLoop, RealClock
+        from fincontroller.runtime.sdnotify import Notifier
+        from fincontroller.service_config import bus_config
+
+        cfg, log = self.cfg, self.log
+        notifier = Notifier()
+        try:
+            codec = Codec(cfg.can.dbc)
+            servo = build_fin_servo(cfg.controller.name, self.ccfg)
+        except Exception as exc:
+            log.error("startup_failed", stage="controller", error=str(exc))
+            return EXIT_STARTUP
+        logq = LogQueue()
+        logq.start(self._sink)
+        bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+        if not bus.healthy:  # the loop reports it as the bus fault and keeps retrying
+            log.warning("bus_down", interface=cfg.can.interface, error=bus.last_error)
+        clock = RealClock(spin_ns=cfg.loop.spin_us * 1000)
+        loop = ControlLoop(cfg, servo, bus, codec, clock, log=logq)
+        self.loop = loop
+        server = ControlServer(cfg.service.socket, loop, cfg.service.socket_group)
+        try:
+            server.start()
+        except OSError as exc:
+            log.error("startup_failed", stage="socket", socket=cfg.service.socket, error=str(exc))
+            logq.stop()
+            bus.close()
+            return EXIT_STARTUP
+
+        def on_signal(signum: int, _frame: object) -> None:
+            loop.request_stop()
+            self.stop.set()
+
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+
+        # a non-real-time thread holding the GIL delays the loop by up to the switch
+        # interval (5 ms by default): make the others hand it over quickly
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        rt_thread = threading.Thread(target=self._rt_main, name="fin-rt", daemon=True)
+        log.info(
+            "starting",
+            channel=cfg.can.channel,
+            interface=cfg.can.interface,
+            controller=cfg.controller.name,
+            rate_hz=cfg.loop.rate_hz,
+            fin_rate_hz=cfg.loop.fin_rate_hz,
+            socket=cfg.service.socket,
+            watchdog_interval_s=notifier.watchdog_interval_s,
+        )
+        rt_thread.start()
+        code = self._supervise(rt_thread, loop, notifier)
+
+        notifier.stopping("stopping")
+        server.stop()
+        status = loop.status()
+        log.info(
+            "final_status",
+            mode=status["mode"],
+            valve_ma=status["valve_ma"],
+            faults=status["faults"],
+            loop=status["loop"],
+            realtime=self.rt_report,
+        )
+        logq.stop()
+        bus.close()
+        notifier.close()
+        return code
+
+    def _rt_main(self) -> None:
+        from fincontroller.runtime.rt import apply_thread_settings, freeze_gc
+
+        loop = self.loop
+        try:
+            results = apply_thread_settings(self.cfg.realtime)
+            frozen = freeze_gc(self.cfg.realtime)
+            if frozen is not None:
+                results.append(frozen)
+            for r in results:
+                self.rt_report.append(r.as_dict())
+                event = "realtime_applied" if r.applied else "realtime_not_applied"
+                loop.log.put(event, r.as_dict())
+            loop.start()
+            loop.run()
+        except BaseException as exc:  # the loop must never die silently
+            self.loop_error = exc
+            loop.log.put("loop_crashed", {"error": f"{type(exc).__name__}: {exc}"})
+        finally:
+            self.stop.set()
+
+    def _supervise(self, rt_thread: threading.Thread, loop: Any, notifier: Any) -> int:
+        wd = notifier.watchdog_interval_s if self.cfg.service.watchdog else None
+        ready = False
+        last_ticks = -1
+        next_wd = time.monotonic()
+        next_status = time.monotonic()
+        streak = self.cfg.supervision.overrun_trip_streak
+        while rt_thread.is_alive():
+            self.stop.wait(0.02)
+            if self.stop.is_set() and not rt_thread.is_alive():
+                break
+            now = time.monotonic()
+            if not ready and loop.ticks > 0:
+                ready = True
+                notifier.ready(self._status_line(loop))
+                self.log.info("ready", mode=loop.modes.mode.name)
+            if ready and wd is not None and now >= next_wd:
+                ticks = loop.ticks
+                healthy = ticks > last_ticks and loop.overruns_in_row < streak
+                last_ticks = ticks
+                if healthy and not loop.stopping:
+                    notifier.watchdog()
+                next_wd = now + wd
+            if ready and now >= next_status:
+                notifier.status(self._status_line(loop))
+                next_status = now + 1.0
+        rt_thread.join(timeout=1.0)
+        if self.loop_error is not None:
+            self.log.error("loop_failed", error=repr(self.loop_error))
+            return EXIT_STARTUP
+        return 0
+
+    @staticmethod
+    def _status_line(loop: Any) -> str:
+        s = loop.status()
+        faults = ",".join(s["faults"]) or "none"
+        return (
+            f"mode={s['mode']} authority={s['authority']} fin={s['fin_angle_deg']:.1f}deg "
+            f"faults={faults} p99={s['loop']['lateness_p99_us']}us "
+            f"overruns={s['loop']['overruns']}"
+        )

@@ -1,0 +1,87 @@
+"""finctl against a live (in-process) loop and socket: outputs and exit codes."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from fincontroller import finctl
+from fincontroller.runtime.modes import Mode
+from tests.unit.loop_rig import LiveRig
+
+
+def run(sock: str, *argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    code = finctl.run(finctl.build_parser().parse_args(["--socket", sock, *argv]), out, err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def live(tmp_path: Path):
+    with LiveRig(str(tmp_path / "ctl.sock")) as lr:
+        t0 = time.monotonic()
+        while lr.rig.loop.modes.mode is not Mode.STANDBY:
+            assert time.monotonic() - t0 < 10
+            time.sleep(0.01)
+        yield lr
+
+
+def test_status_json_has_the_documented_keys(live: LiveRig) -> None:
+    code, out, _ = run(live.path, "status", "--json")
+    assert code == 0
+    s = json.loads(out)
+    for key in ("mode", "authority", "fin_angle_deg", "command_deg", "swash_deg", "faults", "loop"):
+        assert key in s
+    assert isinstance(s["faults"], list)
+    assert {"lateness_p99_us", "overruns"} <= set(s["loop"])
+
+
+def test_status_text(live: LiveRig) -> None:
+    code, out, _ = run(live.path, "status")
+    assert code == 0 and "STANDBY" in out and "lateness p99" in out
+
+
+def test_local_operation_sequence(live: LiveRig) -> None:
+    code, _, err = run(live.path, "mode", "local")
+    assert code == 1 and "refused" in err and "REMOTE" in err
+    assert run(live.path, "authority", "local")[0] == 0
+    code, out, _ = run(live.path, "mode", "local")
+    assert code == 0 and "mode LOCAL" in out
+    assert run(live.path, "setpoint", "8.5")[0] == 0
+    s = json.loads(run(live.path, "status", "--json")[1])
+    assert s["command_deg"] == pytest.approx(8.5)
+    code, _, err = run(live.path, "setpoint", "60")
+    assert code == 1 and "limit" in err
+    assert run(live.path, "mode", "park")[0] == 0
+    code, _, err = run(live.path, "mode", "hover")
+    assert code == 1 and "unknown mode" in err
+
+
+def test_faults_and_reset(live: LiveRig) -> None:
+    code, out, _ = run(live.path, "faults")
+    assert code == 0 and "fin_sensor_timeout" in out and "latched" in out
+    code, out, _ = run(live.path, "faults", "--json")
+    assert code == 0 and "over_travel" in json.loads(out)["faults"]
+    code, out, _ = run(live.path, "reset")
+    assert code == 0 and "no latched fault" in out
+
+
+def test_watch_refreshes(live: LiveRig) -> None:
+    code, out, _ = run(live.path, "watch", "--interval", "0.05", "--count", "3")
+    assert code == 0 and out.count("finctl watch") == 3
+
+
+def test_unreachable_daemon(tmp_path: Path) -> None:
+    code, out, err = run(str(tmp_path / "none.sock"), "status")
+    assert code == 2 and out == ""
+    assert "cannot reach fincontroller" in err and "is the service running?" in err
+
+
+def test_main_entry_point_uses_env_socket(tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("FINCTL_SOCKET", str(tmp_path / "env.sock"))
+    assert finctl.main(["status"]) == 2
+    assert "env.sock" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import random
 import subprocess
 import sys
 import time
@@ -14,7 +15,7 @@ import can
 import pytest
 
 from fincontroller.can.bus import BusConfig, ManagedBus, filter_ids, open_bus
-from fincontroller.can.codec import LOOP_INPUTS, Codec
+from fincontroller.can.codec import LOOP_INPUTS, Codec, E2EError, UnknownFrame
 from fincontroller.can.ptypair import SocatError, SocatPtyPair, socat_available
 from fincontroller.settings import ConfigError, from_mapping
 
@@ -352,6 +353,44 @@ def test_serial_vanished_bus_then_reconnect(pty_pair: SocatPtyPair) -> None:
     finally:
         a.close()
         b.close()
+
+
+@needs_socat
+def test_serial_line_noise_never_raises(pty_pair: SocatPtyPair) -> None:
+    """Garbage bytes on the tty between frames: counted errors, no exception, frames resume."""
+
+    codec = Codec()
+    rng = random.Random(1)
+    rx = ManagedBus(_serial(pty_pair.b))
+    tx = ManagedBus(_serial(pty_pair.a))
+    raw = os.open(pty_pair.a, os.O_RDWR | os.O_NOCTTY)
+    good = 0
+    try:
+        for _ in range(50):
+            noise = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40)))
+            if rng.random() < 0.5:  # a false start byte followed by junk
+                noise += b"\xaa" + bytes(rng.randrange(256) for _ in range(rng.randrange(1, 20)))
+            os.write(raw, noise)
+            tx.send(_fin(codec, 1.0))
+            deadline = time.monotonic() + 0.05
+            while time.monotonic() < deadline:
+                for msg in rx.drain(8):
+                    try:
+                        name, values = codec.decode(msg)
+                    except (E2EError, UnknownFrame):
+                        continue  # misframed junk is rejected by the codec
+                    assert name == "FinAngleSensor" and values["FinAngle"] == 1.0
+                    good += 1
+                    deadline = 0.0
+                if not rx.healthy:
+                    rx.reconnect(time.monotonic())
+                time.sleep(0.0005)
+        assert rx.recv_errors > 0  # the noise was seen and counted
+        assert good >= 25  # junk may swallow the frame right after it, not most of them
+    finally:
+        os.close(raw)
+        rx.close()
+        tx.close()
 
 
 @needs_socat

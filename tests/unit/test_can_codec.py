@@ -331,3 +331,14 @@ def test_counter_monitor_property(start: int, deltas: list[int], data) -> None:
         assert not mon.check("X", c)  # the same value again is always a repeat
         mon.reset("X")
         assert mon.check("X", c)
+
+
+@DET
+@given(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8))
+def test_arbitrary_frames_only_raise_codec_errors(frame_id: int, data: bytes) -> None:
+    """Any 11-bit frame: decoded, or E2EError/UnknownFrame — never another exception."""
+    try:
+        name, values = CODEC.decode(_msg(frame_id, data))
+    except (E2EError, UnknownFrame):
+        return
+    assert CODEC.frame_id(name) == frame_id and COUNTER_SIGNAL in values

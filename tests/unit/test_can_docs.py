@@ -9,7 +9,6 @@ from fincontroller.can import doc
 from fincontroller.can.codec import Codec
 from fincontroller.faults import FAULT_BITS
 
-
 DOC = Path(__file__).resolve().parents[2] / "docs" / "can.md"
 
 

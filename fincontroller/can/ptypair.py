@@ -14,6 +14,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -114,7 +115,7 @@ class SocatPtyPair:
             time.sleep(0.005)
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Terminate socat (then kill if it lingers); the ptys vanish with it."""
+        """Terminate socat (then kill if it lingers); the ptys and links vanish with it."""
         proc = self.proc
         if proc is not None and proc.poll() is None:
             proc.terminate()
@@ -124,6 +125,9 @@ class SocatPtyPair:
                 proc.kill()
                 proc.wait(timeout=timeout_s)
         self._cleanup()
+        for link in self.links or ():
+            if link.is_symlink():  # socat leaves them behind when it dies on a signal
+                link.unlink(missing_ok=True)
 
     def kill(self) -> None:
         """SIGKILL socat (an abrupt "cable cut"); links may be left behind until restart."""
@@ -147,3 +151,34 @@ class SocatPtyPair:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fincontroller.can.ptypair [--links A B]``: run a pair until interrupted."""
+    import argparse
+    import signal
+
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--links", nargs=2, metavar=("A", "B"), help="fixed symlink names")
+    args = parser.parse_args(argv)
+    pair = SocatPtyPair(links=tuple(args.links) if args.links else None)  # type: ignore[arg-type]
+    try:
+        a, b = pair.start()
+    except SocatError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"a={a}\nb={b}", flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    try:
+        while pair.alive:
+            time.sleep(0.2)
+        print("socat exited", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        pair.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

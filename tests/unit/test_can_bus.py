@@ -401,6 +401,20 @@ def test_socat_pair_without_links_reports_ptys() -> None:
     assert not pair.alive
 
 
+@needs_socat
+def test_socat_pair_links_are_removed_on_stop_and_replaced_on_restart(tmp_path: Path) -> None:
+    links = (tmp_path / "x", tmp_path / "y")
+    pair = SocatPtyPair(links=links)
+    pair.start()
+    first = os.path.realpath(links[0])
+    pair.kill()  # abrupt: socat cannot clean up
+    pair.start()  # a stale link would make socat fail; start() replaces it
+    assert pair.alive and Path(os.path.realpath(links[0])).exists()
+    pair.stop()
+    assert not links[0].is_symlink() and not links[1].is_symlink()
+    assert first.startswith("/dev/")
+
+
 def test_socat_missing_is_a_clear_error() -> None:
     with pytest.raises(SocatError, match="not found"):
         SocatPtyPair(socat="socat-does-not-exist-here").start()

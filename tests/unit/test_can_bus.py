@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import os
 import random
+import socket
 import subprocess
 import sys
 import time
@@ -424,8 +425,12 @@ def test_socat_missing_is_a_clear_error() -> None:
 
 
 def test_socketcan_vcan0_if_the_kernel_has_it() -> None:
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except (OSError, AttributeError) as exc:
+        pytest.skip(f"kernel has no SocketCAN (CONFIG_CAN unset?): {exc}")
     if not Path("/sys/class/net/vcan0").exists():
-        pytest.skip("no vcan0 interface (kernel without CONFIG_CAN/vcan, or not set up)")
+        pytest.skip("no vcan0 interface: ip link add dev vcan0 type vcan && ip link set up vcan0")
     codec = Codec()
     cfg = BusConfig(interface="socketcan", channel="vcan0", receive_own_messages=False)
     try:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 from fincontroller.settings import bounded
 
@@ -45,6 +44,77 @@ class PidReading:
 
 
 @dataclass(frozen=True)
+class ModelConfig:
+    """The controller's own nominal fin-loop model (eq. 17–19); never the plant's truth file."""
+
+    pump_displacement_ml_rev: float = bounded(130.0, min=1.0, max=5000.0)
+    pump_speed_rpm: float = bounded(1460.0, min=10.0, max=10000.0)
+    swash_full_deg: float = bounded(30.0, min=1.0, max=45.0, doc="swashplate of full displacement")
+    area_m2: float = bounded(9.606e-3, min=1e-5, max=1.0, doc="A_e of the force couple")
+    rocker_radius_m: float = bounded(0.3005, min=0.01, max=5.0)
+    bulk_modulus_pa: float = bounded(7.0e8, min=1e7, max=1e10)
+    line_volume_m3: float = bounded(3.5e-3, min=1e-6, max=1.0)
+    inertia_kg_m2: float = bounded(1000.0, min=1.0, max=1e7)
+    leakage_m3_s_pa: float = bounded(1.1e-11, min=0.0, max=1e-8)
+    viscous_n_m_s_rad: float = bounded(0.0, min=0.0, max=1e9)
+    discretisation: str = bounded("euler", choices=("euler", "zoh"))
+
+    @property
+    def pump_flow_max_m3_s(self) -> float:
+        return self.pump_displacement_ml_rev * 1e-6 * self.pump_speed_rpm / 60.0
+
+
+@dataclass(frozen=True)
+class TdConfig:
+    """Command planner (eq. 21–22): acceleration bound r0 and the planned-rate clamp."""
+
+    r0_deg_s2: float = bounded(800.0, min=1.0, max=1e5)
+    h0_ts: float = bounded(1.0, min=0.5, max=50.0, doc="fhan filter step h0 in units of Ts")
+    rate_fraction: float = bounded(0.95, min=0.05, max=1.5, doc="of the no-load pump rate")
+    kinematic_rate_limit: bool = True
+    command_feedforward: bool = True
+
+
+@dataclass(frozen=True)
+class EsoConfig:
+    """Nonlinear ESO (eq. 30–32): θ, k_o1…k_o4 (M_K Hurwitz), γ and λ of fal."""
+
+    theta: float = bounded(40.0, min=1e-3, max=1e4, min_exclusive=True)
+    k: tuple[float, ...] = (4.0, 6.0, 4.0, 1.0)
+    gamma: float = bounded(0.95, min=0.75, max=1.0, min_exclusive=True)
+    lam: float = bounded(1.0, min=1e-9, max=1e9, min_exclusive=True)
+    input: str = bounded("setpoint", choices=("setpoint", "measured"))
+
+
+@dataclass(frozen=True)
+class QpConfig:
+    """QP backend and its hardening (design notes §7)."""
+
+    backend: str = bounded("proxqp", choices=("proxqp", "daqp"))
+    eps_abs: float = bounded(1e-9, min=1e-14, max=1e-3)
+    eps_duality_gap: float = bounded(1e-9, min=1e-14, max=1e-3)
+    max_iter: int = bounded(200, min=1, max=100000)
+    max_iter_in: int = bounded(200, min=1, max=100000)
+    mu_in: float = bounded(1e-2, min=1e-9, max=1.0)
+    feasibility_tol: float = bounded(1e-7, min=0.0, max=1e-2)
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """ESO-based MPC (eq. 23–38): horizon, weights, swashplate increment limit, TD, ESO, QP."""
+
+    horizon: int = bounded(20, min=1, max=200)
+    q_angle: float = bounded(1.0e4, min=0.0, doc="Q on α_f − α*_fr [1/rad²]")
+    q_rate: float = bounded(1.0e2, min=0.0, doc="Q on ω_f − ω*_fr [s²/rad²]")
+    r: float = bounded(30.0, min=0.0, min_exclusive=True, doc="R on ū [1/rad²]")
+    p: float = bounded(30.0, min=0.0, min_exclusive=True, doc="P on Φ·v̄ [1/rad²]")
+    swash_rate_deg_s: float = bounded(750.0, min=1.0, max=1e5, doc="increment limit / Ts")
+    td: TdConfig = field(default_factory=lambda: TdConfig())
+    eso: EsoConfig = field(default_factory=lambda: EsoConfig())
+    solver: QpConfig = field(default_factory=lambda: QpConfig())
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """Everything the fin servo needs; the MPC issue adds its own sections."""
 
@@ -55,8 +125,8 @@ class ControllerConfig:
     swash_pd: SwashPdConfig = field(default_factory=lambda: SwashPdConfig(0.08, 0.0004, 0.5, 0.010))
     pid_reading: PidReading = field(default_factory=PidReading)
     pid_presets: dict[str, PidPreset] = field(default_factory=dict)
-    mpc: dict[str, Any] = field(default_factory=dict)
-    model: dict[str, Any] = field(default_factory=dict)
+    mpc: MpcConfig | None = None
+    model: ModelConfig = field(default_factory=lambda: ModelConfig())
 
     @property
     def swash_limit_rad(self) -> float:

@@ -84,8 +84,10 @@ class TrackingDifferentiator:
         c = math.cos(alpha)
         return self.rate_limit / (c if c > self._cos_floor else self._cos_floor)
 
-    def _advance(self, alpha: float, omega: float, command: float) -> tuple[float, float, float]:
-        fh = fhan(alpha - command, omega, self.r0, self.h0)
+    def _advance(
+        self, alpha: float, omega: float, command: float, command_rate: float = 0.0
+    ) -> tuple[float, float, float]:
+        fh = fhan(alpha - command, omega - command_rate, self.r0, self.h0)
         a_next = alpha + self.ts * omega
         w_next = omega + self.ts * fh
         lim = self.rate_limit_at(a_next)
@@ -95,27 +97,46 @@ class TrackingDifferentiator:
             w_next = -lim
         return a_next, w_next, (w_next - omega) / self.ts
 
-    def step(self, command_rad: float) -> float:
+    def step(self, command_rad: float, command_rate_rad_s: float = 0.0) -> float:
         """Advance the planner one step (eq. 22); returns the planned acceleration used."""
-        self.alpha, self.omega, acc = self._advance(self.alpha, self.omega, command_rad)
+        self.alpha, self.omega, acc = self._advance(
+            self.alpha, self.omega, command_rad, command_rate_rad_s
+        )
         return acc
 
     def preview(
-        self, command_rad: float, alpha_out: np.ndarray, omega_out: np.ndarray, acc_out: np.ndarray
+        self,
+        command_rad: float,
+        alpha_out: np.ndarray,
+        omega_out: np.ndarray,
+        acc_out: np.ndarray,
+        command_rate_rad_s: float = 0.0,
+        command_limit_rad: float = math.inf,
     ) -> None:
-        """Roll the planner forward from its current state with the command held (eq. 26).
+        """Roll the planner forward from its current state (eq. 26).
 
         Fills ``alpha_out[j]``, ``omega_out[j]`` (j = 0 … n, j = 0 the current planned state)
         and ``acc_out[j]`` = (ω*(j+1) − ω*(j))/Ts for j = 0 … n−1, where n + 1 is the length of
-        ``alpha_out``. The planner's own state is not changed.
+        ``alpha_out``. The command is held (``command_rate_rad_s`` = 0, eq. 26 as written) or
+        extrapolated at the given rate, within ±``command_limit_rad``; fhan then tracks the
+        moving target (z2 = ω* − rate). The planner's own state is not changed.
         """
         a = self.alpha
         w = self.omega
         n = alpha_out.shape[0] - 1
         alpha_out[0] = a
         omega_out[0] = w
+        c = command_rad
+        rate = command_rate_rad_s
+        ts = self.ts
         for j in range(n):
-            a, w, acc = self._advance(a, w, command_rad)
+            a, w, acc = self._advance(a, w, c, rate)
             alpha_out[j + 1] = a
             omega_out[j + 1] = w
             acc_out[j] = acc
+            if rate != 0.0:
+                c += ts * rate
+                if c > command_limit_rad:
+                    c, rate = command_limit_rad, 0.0
+                elif c < -command_limit_rad:
+                    c, rate = -command_limit_rad, 0.0

@@ -1,0 +1,256 @@
+"""The ESO-based MPC fin-angle law: TD → ESO → MPC → swashplate set-point (paper §3).
+
+Per fin-loop step k:
+
+1. clip the command to ±fin limit; TD preview α*_fr, ω*_fr, a*_fr (k … k+N+1) by rolling the
+   planner (eq. 22, 26), then advance the planner one step;
+2. ESO update (eq. 30) with the measured fin angle and the applied (saturated) swashplate;
+3. incremental state x̄(k) = [x̂(k) − x̂(k−1); y(k−1)] (eq. 20), built so that
+   C̄x̄ = [x̂1(k), x̂2(k)] and the uncontrollable combination Δx1 − Ts·y2 is exactly zero;
+   reference incremental states x̄_r(k+m) from the preview; d̂ = increment of the ESO estimate;
+4. QP (eq. 25, 37, 38) → η*; applied move w = ū*_0 + Φ(v̄*_0 − d̂) (eq. 27, 29, 36), clipped
+   to the swashplate limits (a no-op unless the fallback was taken); u*(k) = u*(k−1) + w (eq. 33).
+
+The swashplate PD (eq. 39) that follows u* at the base tick is composed by
+:class:`~fincontroller.control.fin.FinServo`, not here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fincontroller.control.base import FinLoopTelemetry
+from fincontroller.control.config import DEG, ControllerConfig
+from fincontroller.control.eso import NonlinearEso
+from fincontroller.control.model import Eq17, PhysicalParams, fin_model
+from fincontroller.control.mpc import CondensedMpc, MpcSolver, MpcSpec
+from fincontroller.control.qp import QpSettings, make_backend
+from fincontroller.control.td import TrackingDifferentiator
+
+
+class EsoMpcLaw:
+    """TD → nonlinear ESO → condensed MPC, as a :class:`~fincontroller.control.base.FinAngleLaw`."""
+
+    def __init__(
+        self,
+        *,
+        td: TrackingDifferentiator,
+        eso: NonlinearEso,
+        solver: MpcSolver,
+        eq17: Eq17,
+        ts_s: float,
+        fin_limit_rad: float,
+        command_feedforward: bool = True,
+        eso_input_measured: bool = False,
+        name: str = "mpc",
+    ) -> None:
+        self.name = name
+        self.ts_s = ts_s
+        self.td = td
+        self.eso = eso
+        self.solver = solver
+        self.mpc = solver.mpc
+        self.eq17 = eq17
+        self.fin_limit_rad = fin_limit_rad
+        self.telemetry = FinLoopTelemetry()
+        n = self.mpc.n
+        nx = self.mpc.nx
+        self._alpha = np.zeros(n + 2)
+        self._omega = np.zeros(n + 2)
+        self._acc = np.zeros(n + 1)
+        self._xbar = np.zeros(nx)
+        self._xref = np.zeros(n * nx)
+        self._xr = self._xref.reshape(n, nx)
+        self._u_prev = 0.0
+        self._xp1 = self._xp2 = self._xp3 = 0.0
+        self._d_prev = 0.0
+        self._u_app_prev = 0.0
+        self._cmd_prev = math.nan
+        self.command_feedforward = command_feedforward
+        self.eso_input_measured = eso_input_measured
+
+    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        s = self.mpc.spec
+        u0 = min(max(swash_angle_rad, s.u_min), s.u_max) if math.isfinite(swash_angle_rad) else 0.0
+        x1 = fin_angle_rad if math.isfinite(fin_angle_rad) else 0.0
+        self.td.reset(x1, 0.0)
+        self._cmd_prev = math.nan
+        self._u_app_prev = u0
+        self.eso.reset(x1, u0)
+        self._u_prev = u0
+        self._xp1, self._xp2, self._xp3 = x1, 0.0, 0.0
+        self._d_prev = self.eso.d
+        sv = self.solver
+        sv.fallbacks = sv.failures_in_row = sv.solves = 0
+        self.telemetry = FinLoopTelemetry(
+            planned_reference_rad=x1, swash_setpoint_rad=u0, disturbance_estimate=self.eso.d
+        )
+
+    def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        mpc = self.mpc
+        spec = mpc.spec
+        tel = self.telemetry
+        sv = self.solver
+        if not (
+            math.isfinite(command_rad)
+            and math.isfinite(fin_angle_rad)
+            and math.isfinite(swash_angle_rad)
+        ):
+            # Nothing trustworthy to act on: hold the set-point, count it as a failure.
+            sv.fallbacks += 1
+            sv.failures_in_row += 1
+            tel.qp_fallbacks = sv.fallbacks
+            tel.qp_failures_in_row = sv.failures_in_row
+            return self._u_prev
+        lim = self.fin_limit_rad
+        cmd = lim if command_rad > lim else (-lim if command_rad < -lim else command_rad)
+        # 1. planner preview and advance (eq. 22, 26)
+        alpha, omega, acc = self._alpha, self._omega, self._acc
+        rate = 0.0
+        if self.command_feedforward:
+            rate = (cmd - self._cmd_prev) / self.ts_s
+            if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
+                rate = 0.0  # faster than the pump can follow: a set-point jump, hold it
+        self._cmd_prev = cmd
+        self.td.preview(cmd, alpha, omega, acc, rate, lim)
+        self.td.alpha = alpha[1]
+        self.td.omega = omega[1]
+        # 2. ESO with the applied, saturated swashplate angle (eq. 30)
+        u_app = swash_angle_rad
+        if u_app > spec.u_max:
+            u_app = spec.u_max
+        elif u_app < spec.u_min:
+            u_app = spec.u_min
+        eso = self.eso
+        u_in = 0.5 * (u_app + self._u_app_prev) if self.eso_input_measured else self._u_prev
+        self._u_app_prev = u_app
+        eso.predict(u_in)
+        eso.correct(fin_angle_rad)
+        x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
+        if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(x3) and math.isfinite(d)):
+            eso.reset(fin_angle_rad, u_app)
+            x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
+            self._d_prev = d
+        # 3. incremental state and reference (eq. 20, 26)
+        ts = self.ts_s
+        xp2 = self._xp2
+        xb = self._xbar
+        xb[0] = ts * xp2
+        xb[1] = x2 - xp2
+        xb[2] = x3 - self._xp3
+        xb[3] = x1 - ts * xp2
+        xb[4] = xp2
+        self._xp1, self._xp2, self._xp3 = x1, x2, x3
+        xr = self._xr
+        n = mpc.n
+        np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
+        np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
+        np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])
+        xr[:, 3] = alpha[0:n]
+        xr[:, 4] = omega[0:n]
+        dhat = d - self._d_prev
+        self._d_prev = d
+        # 4. QP, checked, with fallback (eq. 25, 37, 38) and the applied move (eq. 27–29, 33)
+        u_prev = self._u_prev
+        mpc.update(xb, self._xref, u_prev, dhat)
+        sv.solve()
+        w = mpc.first_move(sv.eta, dhat)
+        if not math.isfinite(w):
+            w = 0.0
+        if w > spec.du_max:
+            w = spec.du_max
+        elif w < spec.du_min:
+            w = spec.du_min
+        u = u_prev + w
+        if u > spec.u_max:
+            u = spec.u_max
+        elif u < spec.u_min:
+            u = spec.u_min
+        self._u_prev = u
+        tel.planned_reference_rad = alpha[0]
+        tel.planned_rate_rad_s = omega[0]
+        tel.swash_setpoint_rad = u
+        tel.disturbance_estimate = d
+        tel.qp_iterations = sv.iterations
+        tel.qp_skipped = sv.skipped
+        tel.qp_fallbacks = sv.fallbacks
+        tel.qp_failures_in_row = sv.failures_in_row
+        return u
+
+
+def physical_params(cfg: ControllerConfig) -> PhysicalParams:
+    """The controller's nominal physical parameters (SI) from its own configuration."""
+    m = cfg.model
+    return PhysicalParams(
+        pump_flow_max_m3_s=m.pump_flow_max_m3_s,
+        swash_full_rad=m.swash_full_deg * DEG,
+        area_m2=m.area_m2,
+        rocker_radius_m=m.rocker_radius_m,
+        bulk_modulus_pa=m.bulk_modulus_pa,
+        line_volume_m3=m.line_volume_m3,
+        inertia_kg_m2=m.inertia_kg_m2,
+        leakage_m3_s_pa=m.leakage_m3_s_pa,
+        viscous_n_m_s_rad=m.viscous_n_m_s_rad,
+    )
+
+
+def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMpcLaw:
+    """The law for controller name ``mpc`` from the ``model`` and ``mpc`` config sections."""
+    mc = cfg.mpc
+    if mc is None:
+        raise ValueError("controller configuration has no mpc section")
+    ts = cfg.fin_loop_period_s
+    phys = physical_params(cfg)
+    eq17, model = fin_model(phys, ts, cfg.model.discretisation)
+    umax = cfg.swash_limit_rad
+    du = mc.swash_rate_deg_s * DEG * ts
+    spec = MpcSpec(
+        horizon=mc.horizon,
+        q_angle=mc.q_angle,
+        q_rate=mc.q_rate,
+        r=mc.r,
+        p=mc.p,
+        u_min=-umax,
+        u_max=umax,
+        du_min=-du,
+        du_max=du,
+    )
+    mpc = CondensedMpc(model, spec)
+    s = mc.solver
+    settings = QpSettings(
+        eps_abs=s.eps_abs,
+        eps_duality_gap=s.eps_duality_gap,
+        max_iter=s.max_iter,
+        max_iter_in=s.max_iter_in,
+        mu_in=s.mu_in,
+    )
+    mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), 0.0, 0.0)
+    qp = make_backend(backend or s.backend, mpc.H, mpc.L, mpc.g, mpc.lb, mpc.ub, settings)
+    solver = MpcSolver(mpc, qp, s.feasibility_tol)
+    # Planned-rate clamp: a fraction of the no-load pump rate at full swashplate (1/cos α
+    # growth with the rocker kinematics applied by the planner itself).
+    rate0 = phys.flow_gain * min(umax, phys.swash_full_rad) / phys.displacement_m3_rad
+    td = TrackingDifferentiator(
+        mc.td.r0_deg_s2 * DEG,
+        ts,
+        mc.td.rate_fraction * rate0,
+        h0=mc.td.h0_ts * ts,
+        kinematic=mc.td.kinematic_rate_limit,
+        max_angle_rad=cfg.fin_limit_rad,
+    )
+    e = mc.eso
+    eso = NonlinearEso(
+        eq17.a2, eq17.a3, eq17.b, theta=e.theta, k=e.k, gamma=e.gamma, lam=e.lam, ts=ts
+    )
+    return EsoMpcLaw(
+        td=td,
+        eso=eso,
+        solver=solver,
+        eq17=eq17,
+        ts_s=ts,
+        fin_limit_rad=cfg.fin_limit_rad,
+        command_feedforward=mc.td.command_feedforward,
+        eso_input_measured=e.input == "measured",
+    )

@@ -160,6 +160,7 @@ class Service:
 
         notifier.stopping("stopping")
         server.stop()
+        logq.stop()  # flush the loop's events (loop_stopped…) before the last line
         status = loop.status()
         log.info(
             "final_status",
@@ -169,7 +170,6 @@ class Service:
             loop=status["loop"],
             realtime=self.rt_report,
         )
-        logq.stop()
         bus.close()
         notifier.close()
         return code

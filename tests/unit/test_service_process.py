@@ -1,0 +1,165 @@
+"""``fincontroller run`` as a real process: config errors, READY/WATCHDOG, SIGTERM behaviour."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from fincontroller.can.codec import Codec
+from fincontroller.can.ptypair import SocatPtyPair, socat_available
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def write_config(tmp: Path, interface: str = "virtual", channel: str = "proc") -> Path:
+    p = tmp / "svc.yaml"
+    p.write_text(
+        f"can: {{interface: {interface}, channel: '{channel}'}}\n"
+        f"service: {{socket: '{tmp / 'ctl.sock'}', log_format: json}}\n"
+    )
+    return p
+
+
+class NotifyListener:
+    def __init__(self, tmp: Path) -> None:
+        self.path = str(tmp / "notify.sock")
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(self.path)
+        self.messages: list[str] = []
+
+    def wait_for(self, needle: str, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if any(needle in m for m in self.messages):
+                return True
+            self.sock.settimeout(max(0.01, end - time.monotonic()))
+            try:
+                self.messages.append(self.sock.recv(4096).decode())
+            except TimeoutError:
+                break
+        return any(needle in m for m in self.messages)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def start(config: Path, notify: NotifyListener, *extra: str, **env: str) -> subprocess.Popen:
+    full_env = {**os.environ, "NOTIFY_SOCKET": notify.path, "PYTHONUNBUFFERED": "1", **env}
+    return subprocess.Popen(
+        [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(config), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=full_env,
+        cwd=REPO,
+    )
+
+
+def json_lines(text: str) -> list[dict]:
+    out = []
+    for line in text.splitlines():
+        with contextlib.suppress(ValueError):
+            out.append(json.loads(line))
+    return out
+
+
+def test_config_error_exits_non_zero_before_touching_anything(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path)
+    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
+    r = subprocess.run(
+        [*cmd, "--set", "loop.rate_hz=7"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert "loop.rate_hz: 7 is outside the range [100, 5000]" in r.stderr
+    assert not (tmp_path / "ctl.sock").exists()
+    ok = subprocess.run(
+        [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg), "--check"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    assert ok.returncode == 0 and "valid" in ok.stdout
+
+
+def test_sigterm_neutral_final_status_exit_0_within_1s(tmp_path: Path) -> None:
+    notify = NotifyListener(tmp_path)
+    proc = start(write_config(tmp_path), notify, WATCHDOG_USEC="100000")
+    try:
+        assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
+        assert (tmp_path / "ctl.sock").exists()
+        assert notify.wait_for("WATCHDOG=1", 2)
+        assert notify.wait_for("STATUS=mode=", 3)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=5)
+        elapsed = time.monotonic() - t0
+        assert notify.wait_for("STOPPING=1", 1.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        notify.close()
+    out, err = proc.communicate()
+    assert code == 0, err.decode()
+    assert elapsed < 1.0, elapsed
+    lines = json_lines(out.decode())
+    events = [ln["event"] for ln in lines]
+    assert "ready" in events and events[-1] == "final_status"
+    stopped = next(ln for ln in lines if ln["event"] == "loop_stopped")
+    assert stopped["valve_current_a"] == 0.0 and stopped["valve_enable"] == 0
+    final = lines[-1]
+    assert final["valve_ma"] == 0.0 and "loop" in final
+    assert not (tmp_path / "ctl.sock").exists()  # socket removed on the way out
+
+
+@pytest.mark.skipif(not socat_available(), reason="socat not installed")
+def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None:
+    """Across processes: the last valve command on the wire is neutral, then STOPPING."""
+    codec = Codec()
+    with SocatPtyPair() as pair:
+        notify = NotifyListener(tmp_path)
+        proc = start(write_config(tmp_path, "serial", pair.a), notify)
+        bus = can.Bus(interface="serial", channel=pair.b, baudrate=921_600, timeout=0.01)
+        try:
+            assert notify.wait_for("READY=1", 30), proc.poll()
+            seen: list[tuple[str, dict]] = []
+            t_end = time.monotonic() + 0.3
+            while time.monotonic() < t_end:
+                msg = bus.recv(timeout=0.01)
+                if msg is not None:
+                    seen.append(codec.decode(msg))
+            assert any(n == "ValveCommand" for n, _ in seen)
+            proc.send_signal(signal.SIGTERM)
+            t0 = time.monotonic()
+            tail: list[tuple[str, dict]] = []
+            while proc.poll() is None and time.monotonic() - t0 < 3:
+                msg = bus.recv(timeout=0.01)
+                if msg is not None:
+                    tail.append(codec.decode(msg))
+            while (msg := bus.recv(timeout=0.05)) is not None:
+                tail.append(codec.decode(msg))
+            code = proc.wait(timeout=5)
+            elapsed = time.monotonic() - t0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            bus.shutdown()
+            notify.close()
+    assert code == 0 and elapsed < 1.0
+    valves = [s for n, s in tail if n == "ValveCommand"]
+    assert valves and valves[-1]["ValveEnable"] == 0 and valves[-1]["ValveCurrent"] == 0.0
+    beats = [s for n, s in tail if n == "ControllerHeartbeat"]
+    assert beats and beats[-1]["NodeState"] == 4  # STOPPING

@@ -120,6 +120,18 @@ class FinEhssPlant:
         self.max_abs_fin_rad = abs(fin_angle_rad)
         self.max_abs_swash_rad = abs(swash_angle_rad)
 
+    def set_relief_pressure(self, pa: float) -> None:
+        """Change the relief valves' cracking pressure (fault injection)."""
+        self._p_relief = pa
+
+    def set_charge_pressure(self, pa: float) -> None:
+        """Change the replenishing (charge) pressure (fault injection)."""
+        self._p_charge = pa
+
+    @property
+    def charge_pressure_pa(self) -> float:
+        return self._p_charge
+
     # ------------------------------------------------------------------ outputs
     @property
     def fin_angle_rad(self) -> float:

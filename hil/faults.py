@@ -1,0 +1,113 @@
+"""Fault injection for the HIL plant node: what can go wrong on a real rig, on demand.
+
+A fault is ``name[=value][@start_s[+duration_s]]`` (times from the node's start; without
+``@`` it is active from the start, without ``+`` until the end), e.g. ``fin_dropout@2+1``,
+``swash_noise=0.5``, ``flood=5000@1``, ``charge=0.5@3``.
+
+| name | value | effect |
+|---|---|---|
+| ``fin_dropout`` / ``swash_dropout`` | — | the sensor frame is not sent |
+| ``fin_frozen`` / ``swash_frozen`` | — | the sensor repeats its last frame (value and counter) |
+| ``fin_noise`` / ``swash_noise`` | σ [deg] | extra Gaussian noise on the reading |
+| ``fin_bad_crc`` / ``swash_bad_crc`` | — | the CRC byte is corrupted |
+| ``fin_counter_jump`` / ``swash_counter_jump`` | step (default 5) | counter advances by step |
+| ``fin_delay`` / ``swash_delay`` | ms | extra transport delay of the reading |
+| ``flood`` | frames/s | unrelated frames (ID 0x555, not in the DBC) |
+| ``garbage`` | frames/s | random IDs, lengths and payloads (seeded), never a loop input ID |
+| ``relief`` | MPa | relief valve cracks at this pressure (physical) |
+| ``charge`` | MPa | charge (replenishing) pressure (physical, and reported) |
+| ``pressure_offset`` | MPa | HPU line pressure sensors read high by this much |
+| ``oil_temperature`` | °C | reported oil temperature |
+| ``oil_level`` | % | reported oil level |
+| ``pause`` | — | the plant node freezes: no physics, no frames |
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from fincontroller.settings import ConfigError, bounded
+
+FAULT_NAMES = (
+    "fin_dropout",
+    "swash_dropout",
+    "fin_frozen",
+    "swash_frozen",
+    "fin_noise",
+    "swash_noise",
+    "fin_bad_crc",
+    "swash_bad_crc",
+    "fin_counter_jump",
+    "swash_counter_jump",
+    "fin_delay",
+    "swash_delay",
+    "flood",
+    "garbage",
+    "relief",
+    "charge",
+    "pressure_offset",
+    "oil_temperature",
+    "oil_level",
+    "pause",
+)
+NEEDS_VALUE = {
+    "fin_noise", "swash_noise", "fin_delay", "swash_delay", "flood", "garbage", "relief",
+    "charge", "pressure_offset", "oil_temperature", "oil_level",
+}  # fmt: skip
+_SPEC = re.compile(
+    r"^(?P<name>[a-z_]+)(?:=(?P<value>[-+0-9.eE]+))?"
+    r"(?:@(?P<at>[0-9.eE+-]+)(?:\+(?P<dur>[0-9.eE+-]+))?)?$"
+)
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One injected fault (the ``faults`` list of the plant node configuration)."""
+
+    name: str = bounded(choices=FAULT_NAMES)
+    value: float = 0.0
+    at_s: float = bounded(0.0, min=0.0)
+    duration_s: float | None = bounded(None, min=0.0)
+
+    def active(self, t_s: float) -> bool:
+        if t_s < self.at_s:
+            return False
+        return self.duration_s is None or t_s < self.at_s + self.duration_s
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """``name[=value][@start[+duration]]`` → FaultSpec, or a ConfigError naming the problem."""
+    m = _SPEC.match(text.strip())
+    if not m:
+        raise ConfigError(f"--fault {text!r}: expected name[=value][@start_s[+duration_s]]")
+    name = m["name"]
+    if name not in FAULT_NAMES:
+        raise ConfigError(
+            f"--fault {text!r}: unknown fault {name!r} (known: {', '.join(FAULT_NAMES)})"
+        )
+    if name in NEEDS_VALUE and m["value"] is None:
+        raise ConfigError(f"--fault {text!r}: {name} needs a value ({name}=VALUE)")
+    try:
+        value = float(m["value"]) if m["value"] is not None else 0.0
+        at = float(m["at"]) if m["at"] is not None else 0.0
+        dur = float(m["dur"]) if m["dur"] is not None else None
+    except ValueError as exc:
+        raise ConfigError(f"--fault {text!r}: {exc}") from exc
+    if not (math.isfinite(value) and math.isfinite(at) and at >= 0 and (dur is None or dur >= 0)):
+        raise ConfigError(f"--fault {text!r}: times must be finite and ≥ 0")
+    return FaultSpec(name=name, value=value, at_s=at, duration_s=dur)
+
+
+class ActiveFaults:
+    """The faults in force at the current time, looked up cheaply once per tick."""
+
+    def __init__(self, specs: tuple[FaultSpec, ...] | list[FaultSpec]) -> None:
+        self.specs = tuple(specs)
+        self.now: dict[str, float] = {}
+
+    def update(self, t_s: float) -> dict[str, float]:
+        if self.specs:
+            self.now = {f.name: f.value for f in self.specs if f.active(t_s)}
+        return self.now

@@ -1,0 +1,354 @@
+"""``fin-hil plant``: the simulated fin EHSS as a real-time CAN node.
+
+Every 1 ms (absolute deadlines on the monotonic clock) the node drains the bus, takes the
+newest valid ``ValveCommand`` (E2E-checked; the valve goes neutral when commands stop for
+``node.valve_timeout_s``), advances the plant of :mod:`hil.plant` by the elapsed whole
+milliseconds, and sends ``FinAngleSensor`` and ``SwashAngleSensor``; ``HpuStatus`` and
+``PlantHeartbeat`` follow at their DBC cycle times. Ship speed comes from the CCU's
+``CcuCommand`` (the loading device's input). Faults are injected as :mod:`hil.faults`
+describes. On SIGTERM/SIGINT it stops and, with ``node.trace`` set, writes the ground truth
+(monotonic time, fin and swashplate angle, valve current, line pressures) as ``.npz``.
+
+    fin-hil plant [--config FILE] [--set KEY=VALUE]… [--fault SPEC]…
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from fincontroller.can.bus import BusConfig, ManagedBus
+from fincontroller.can.codec import Codec, E2EError
+from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
+from hil.faults import ActiveFaults, FaultSpec, parse_fault
+from hil.params import load_plant_params
+from hil.plant import FinEhssPlant
+from hil.sensors import AngleSensor
+
+DEG = math.pi / 180.0
+TICK_S = 0.001
+LOOP_INPUT_IDS = frozenset({0x10, 0x11, 0x20, 0x40, 0x50})  # never used by ``garbage``
+
+
+@dataclass(frozen=True)
+class NodeSection:
+    valve_timeout_s: float = bounded(0.02, min=0.002, max=1.0, doc="neutral after this silence")
+    initial_deg: float = bounded(0.0, min=-45.0, max=45.0)
+    speed_kn: float = bounded(0.0, min=0.0, max=35.0, doc="until the CCU sends one")
+    speed_from_ccu: bool = True
+    duration_s: float | None = bounded(None, min=0.0, doc="stop by itself after this long")
+    trace: str | None = bounded(None, doc="write the ground truth here (.npz) at exit")
+    oil_temperature_c: float = bounded(45.0, min=-40.0, max=150.0)
+    oil_level_pct: float = bounded(80.0, min=0.0, max=100.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PlantNodeConfig:
+    can: BusConfig = field(default_factory=lambda: BusConfig(interface="virtual", channel="fin0"))
+    plant: list[str] = field(default_factory=list)  # KEY=VALUE on hil/plant.yaml
+    node: NodeSection = field(default_factory=NodeSection)
+    faults: list[FaultSpec] = field(default_factory=list)
+
+
+def load_node_config(
+    path: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    faults: list[str] | tuple[str, ...] = (),
+) -> PlantNodeConfig:
+    """Config file (optional) + ``--set`` overrides + ``--fault`` specs, validated."""
+    tree: dict[str, Any] = {"can": {}, "plant": [], "node": {}, "faults": []}
+    if path:
+        loaded = load_yaml(path)
+        unknown = set(loaded) - set(tree)
+        if unknown:
+            raise ConfigError(f"{sorted(unknown)[0]}: unknown key (known: {', '.join(tree)})")
+        tree.update(loaded)
+    for name, default in (("interface", "virtual"), ("channel", "fin0")):
+        tree["can"].setdefault(name, default)
+    for key in [n for n in BusConfig.__dataclass_fields__ if n not in tree["can"]]:
+        tree["can"][key] = getattr(BusConfig(), key)
+    for key in NodeSection.__dataclass_fields__:
+        tree["node"].setdefault(key, getattr(NodeSection(), key))
+    tree = apply_overrides(tree, overrides)
+    cfg = from_mapping(PlantNodeConfig, tree)
+    extra = [parse_fault(f) for f in faults]
+    if extra:
+        cfg = PlantNodeConfig(cfg.can, cfg.plant, cfg.node, [*cfg.faults, *extra])
+    load_plant_params(cfg.plant)  # refuse a bad plant override before touching the bus
+    return cfg
+
+
+class PlantNode:
+    """The node's state and one tick of work; :meth:`run` is the real-time loop."""
+
+    def __init__(self, cfg: PlantNodeConfig, bus: ManagedBus | None = None) -> None:
+        self.cfg = cfg
+        self.codec = Codec()
+        self.params = load_plant_params(cfg.plant)
+        self.plant = FinEhssPlant(self.params, speed_kn=cfg.node.speed_kn)
+        self.plant.reset(cfg.node.initial_deg * DEG, 0.0)
+        self.speed_kn = cfg.node.speed_kn
+        self.bus = bus or ManagedBus(cfg.can, receive=("ValveCommand", "CcuCommand"))
+        self.decoder = self.codec.decoder(("ValveCommand", "CcuCommand"))
+        self.enc_fin = self.codec.encoder("FinAngleSensor")
+        self.enc_swash = self.codec.encoder("SwashAngleSensor")
+        self.enc_hpu = self.codec.encoder("HpuStatus")
+        self.enc_hb = self.codec.encoder("PlantHeartbeat")
+        rng = np.random.default_rng(cfg.node.seed)
+        self.rng, rng_fin, rng_swash = rng.spawn(3)
+        s = self.params.sensors
+        self.fin_sensor = AngleSensor(
+            s.fin_resolution_deg * DEG,
+            s.fin_noise_deg * DEG,
+            round(s.fin_delay_s / TICK_S),
+            rng_fin,
+        )
+        self.swash_sensor = AngleSensor(
+            s.swash_resolution_deg * DEG, s.swash_noise_deg * DEG,
+            round(s.swash_delay_s / TICK_S), rng_swash,
+        )  # fmt: skip
+        self.fin_sensor.reset(self.plant.fin_angle_rad)
+        self.swash_sensor.reset(0.0)
+        self.fin_meas = self.plant.fin_angle_rad
+        self.swash_meas = 0.0
+        self.faults = ActiveFaults(cfg.faults)
+        self.valve_a = 0.0
+        self.last_valve_s = -math.inf
+        self.ticks = 0
+        self.t_s = 0.0
+        self.counts = {
+            "valve_commands": 0, "valve_e2e_errors": 0, "valve_timeouts": 0,
+            "ccu_commands": 0, "unknown_frames": 0, "late_ticks": 0, "frames_sent": 0,
+        }  # fmt: skip
+        self._valve_timed_out = False
+        self._last_fin_msg: can.Message | None = None
+        self._last_swash_msg: can.Message | None = None
+        self._extra_delay: dict[str, deque[float]] = {"fin": deque(), "swash": deque()}
+        self._flood_credit = 0.0
+        self._garbage_credit = 0.0
+        self._trace: list[tuple[float, ...]] = []
+
+    # -- receive
+    def _receive(self) -> None:
+        for msg in self.bus.drain(512):
+            try:
+                decoded = self.decoder.decode(msg)
+            except E2EError:
+                if msg.arbitration_id == 0x20:
+                    self.counts["valve_e2e_errors"] += 1
+                continue
+            if decoded is None:
+                self.counts["unknown_frames"] += 1
+                continue
+            name, sig = decoded
+            if name == "ValveCommand":
+                enabled = sig["ValveEnable"] >= 0.5
+                self.valve_a = sig["ValveCurrent"] * 1e-3 if enabled else 0.0
+                self.last_valve_s = self.t_s
+                self.counts["valve_commands"] += 1
+                self._valve_timed_out = False
+            else:
+                self.counts["ccu_commands"] += 1
+                if self.cfg.node.speed_from_ccu:
+                    self._set_speed(sig["ShipSpeed"])
+
+    def _set_speed(self, kn: float) -> None:
+        if abs(kn - self.speed_kn) > 1e-6:
+            self.speed_kn = kn
+            self.plant.load.speed_m_s = kn * 1852.0 / 3600.0
+
+    # -- physics
+    def _apply_physical_faults(self, f: dict[str, float]) -> None:
+        c = self.params.circuit
+        self.plant.set_relief_pressure(f["relief"] * 1e6 if "relief" in f else c.relief_pressure_pa)
+        self.plant.set_charge_pressure(f["charge"] * 1e6 if "charge" in f else c.charge_pressure_pa)
+
+    def step_physics(self, ticks: int) -> None:
+        if self.t_s - self.last_valve_s > self.cfg.node.valve_timeout_s:
+            if not self._valve_timed_out:
+                self.counts["valve_timeouts"] += 1
+                self._valve_timed_out = True
+            self.valve_a = 0.0
+        for _ in range(ticks):
+            self.plant.advance(self.valve_a, TICK_S)
+            self.fin_meas = self.fin_sensor.sample(self.plant.fin_angle_rad)
+            self.swash_meas = self.swash_sensor.sample(self.plant.swash_angle_rad)
+            st = self.plant.state
+            self._trace.append(
+                (time.monotonic(), st.fin_rad, self.plant.swash_angle_rad, self.valve_a,
+                 st.p_a_pa, st.p_b_pa, self.speed_kn)
+            )  # fmt: skip
+
+    # -- send
+    def _sensor_frame(self, which: str, enc: Any, value_rad: float, f: dict[str, float]) -> None:
+        if f"{which}_dropout" in f:
+            return
+        last = self._last_fin_msg if which == "fin" else self._last_swash_msg
+        if f"{which}_frozen" in f and last is not None:
+            self.bus.send(last)
+            self.counts["frames_sent"] += 1
+            return
+        value = value_rad
+        noise = f.get(f"{which}_noise")
+        if noise:
+            value += noise * DEG * float(self.rng.standard_normal())
+        delay_ms = f.get(f"{which}_delay")
+        q = self._extra_delay[which]
+        if delay_ms:
+            q.append(value)
+            while len(q) > int(delay_ms) + 1:
+                q.popleft()
+            value = q[0]
+        else:
+            q.clear()
+        jump = f.get(f"{which}_counter_jump")
+        if jump is not None:
+            enc._counter = (enc._counter + int(jump or 5) - 1) & 0xF
+        msg = enc.pack(math.degrees(value))
+        if f"{which}_bad_crc" in f:
+            msg.data[0] ^= 0x5A
+        if which == "fin":
+            self._last_fin_msg = msg
+        else:
+            self._last_swash_msg = msg
+        self.bus.send(msg)
+        self.counts["frames_sent"] += 1
+
+    def _send_periodic(self, f: dict[str, float]) -> None:
+        self._sensor_frame("fin", self.enc_fin, self.fin_meas, f)
+        self._sensor_frame("swash", self.enc_swash, self.swash_meas, f)
+        if self.ticks % 10 == 0:
+            st = self.plant.state
+            off = f.get("pressure_offset", 0.0)
+            msg = self.enc_hpu.pack(
+                0.0,
+                1.0,
+                st.p_a_pa / 1e6 + off,
+                st.p_b_pa / 1e6 + off,
+                self.plant.charge_pressure_pa / 1e6,
+                f.get("oil_level", self.cfg.node.oil_level_pct),
+                f.get("oil_temperature", self.cfg.node.oil_temperature_c),
+            )
+            self.bus.send(msg)
+            self.counts["frames_sent"] += 1
+        if self.ticks % 100 == 0:
+            self.bus.send(self.enc_hb.pack(1.0, self.t_s))
+            self.counts["frames_sent"] += 1
+
+    def _send_junk(self, f: dict[str, float], elapsed_s: float) -> None:
+        if "flood" in f:
+            self._flood_credit += f["flood"] * elapsed_s
+            while self._flood_credit >= 1.0:
+                self._flood_credit -= 1.0
+                self.bus.send(
+                    can.Message(arbitration_id=0x555, data=b"\x00" * 8, is_extended_id=False)
+                )
+        if "garbage" in f:
+            self._garbage_credit += f["garbage"] * elapsed_s
+            rng = self.rng
+            while self._garbage_credit >= 1.0:
+                self._garbage_credit -= 1.0
+                fid = int(rng.integers(0, 0x800))
+                if fid in LOOP_INPUT_IDS:
+                    continue
+                dlc = int(rng.integers(0, 9))
+                data = rng.integers(0, 256, dlc, dtype=np.uint8).tobytes()
+                self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    # -- loop
+    def tick(self, ticks: int) -> None:
+        """Advance ``ticks`` whole milliseconds and talk once (the newest samples)."""
+        f = self.faults.update(self.t_s)
+        if "pause" in f:
+            self.t_s += ticks * TICK_S
+            self.last_valve_s = self.t_s  # a paused node does not time out its own valve
+            return
+        self._receive()
+        self._apply_physical_faults(f)
+        self.step_physics(ticks)
+        self.ticks += ticks
+        self.t_s += ticks * TICK_S
+        self._send_periodic(f)
+        self._send_junk(f, ticks * TICK_S)
+        if not self.bus.healthy:
+            self.bus.reconnect(self.t_s)
+
+    def run(self, stop: Any) -> None:
+        start = time.monotonic()
+        done = 0
+        duration = self.cfg.node.duration_s
+        while not stop():
+            now = time.monotonic()
+            due = int((now - start) / TICK_S)
+            if due <= done:
+                wake = start + (done + 1) * TICK_S
+                time.sleep(max(0.0, wake - time.monotonic()))
+                continue
+            n = min(due - done, 50)  # catch up after a stall, but never a huge jump
+            if n > 1:
+                self.counts["late_ticks"] += n - 1
+            self.tick(n)
+            done = due
+            if duration is not None and self.t_s >= duration:
+                break
+
+    def write_trace(self, path: str | Path) -> None:
+        arr = np.array(self._trace, dtype=float).reshape(-1, 7)
+        np.savez_compressed(
+            path, t_mono=arr[:, 0], fin_rad=arr[:, 1], swash_rad=arr[:, 2], valve_a=arr[:, 3],
+            p_a_pa=arr[:, 4], p_b_pa=arr[:, 5], speed_kn=arr[:, 6],
+            stop_contact_s=self.plant.stop_contact_s,
+        )  # fmt: skip
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="plant node YAML (sections can, plant, node, faults)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override, e.g. can.interface=serial can.channel=/tmp/fin-can/port0",
+    )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault: name[=value][@start_s[+duration_s]] (see hil/faults.py)",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = load_node_config(args.config, args.set, args.fault)
+    node = PlantNode(cfg)
+    stopping = {"flag": False}
+
+    def _stop(*_: object) -> None:
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    print(
+        f"fin-hil plant: {cfg.can.interface}:{cfg.can.channel}, {len(cfg.faults)} fault(s)",
+        file=sys.stderr, flush=True,
+    )  # fmt: skip
+    try:
+        node.run(lambda: stopping["flag"])
+    finally:
+        if cfg.node.trace:
+            node.write_trace(cfg.node.trace)
+        node.bus.close()
+        print(f"fin-hil plant: stopped after {node.t_s:.3f} s {node.counts}", file=sys.stderr)
+    return 0

@@ -85,7 +85,11 @@ class HpuLimits:
 @dataclass(frozen=True)
 class SupervisionSection:
     sensor_timeout_cycles: float = bounded(
-        2.0, min=1.5, max=2.0, doc="timeout = k × DBC cycle time (≤ 2 keeps detection ≤ 3 cycles)"
+        2.0,
+        min=1.5,
+        max=50.0,
+        doc="timeout = k × DBC cycle time; production keeps k ≤ 2 (detection ≤ 3 cycles), "
+        "HIL over ptys on a shared VM needs more (deploy/hil.yaml)",
     )
     startup_grace_s: float = bounded(1.0, min=0.01, max=60.0)
     e2e_trip_consecutive: int = bounded(3, min=1, max=100)

@@ -324,6 +324,18 @@ class ControlLoop:
         self.requests.append(req)
         return req
 
+    def warm_up(self, ticks: int | None = None) -> None:
+        """Run the servo through a few fin steps off-line, then reset it.
+
+        The first call of a law (numpy/solver first-use costs) can take milliseconds; doing it
+        before the loop starts keeps that out of the first real tick of an active mode.
+        """
+        servo = self.servo
+        servo.reset(0.0, 0.0)
+        for _ in range(ticks or 3 * servo.decimation):
+            servo.tick(0.0, 0.0, 0.0)
+        servo.reset(0.0, 0.0)
+
     def start(self, now_ns: int | None = None) -> None:
         """Mark the start-up time (the INIT grace period counts from here)."""
         self.start_ns = self.clock.monotonic_ns() if now_ns is None else now_ns

@@ -179,6 +179,7 @@ class Service:
 
         loop = self.loop
         try:
+            loop.warm_up()
             results = apply_thread_settings(self.cfg.realtime)
             frozen = freeze_gc(self.cfg.realtime)
             if frozen is not None:

@@ -447,3 +447,26 @@ def test_lock_step_is_deterministic() -> None:
         traces.append(list(r.valve))
         r.close()
     assert traces[0] == traces[1]
+
+
+def test_mpc_controller_runs_in_the_loop() -> None:
+    r = Rig(["controller.name=mpc"])
+    active_rig(r, 0.0)
+    assert r.request("setpoint", 20.0 * DEG).accepted
+    r.tick(1500)
+    s = r.status()
+    assert s["controller"] == "mpc" and s["faults"] == []
+    assert s["fin_angle_deg"] == pytest.approx(20.0, abs=0.5)
+    r.close()
+
+
+def test_bench_loop_smoke() -> None:
+    """The benchmark's plumbing (figures are not judged here: benchmarks print them)."""
+    from fincontroller.bench.loop import run_bench
+
+    out = run_bench(1000, 0.3, "pid1", [])
+    assert out["ticks"] == 300
+    for key in ("lateness_us", "fin_step_us"):
+        assert set(out[key]) == {"p50", "p99", "max"}
+    assert isinstance(out["overruns"], int)
+    assert "STANDBY" in out["modes_seen"]

@@ -1,0 +1,188 @@
+"""``fincontroller bench loop``: the real loop, real clock, virtual bus, plant in lock-step.
+
+The daemon's :class:`~fincontroller.runtime.loop.ControlLoop` runs on the real monotonic
+clock (absolute deadlines, sleep + spin) at ``--rate-hz`` for ``--seconds``. Behind it, in
+the same thread, the nonlinear plant of :mod:`hil.plant` steps one base tick per tick with
+the valve current the loop last sent, and sends the sensor, HPU and CCU frames over a
+python-can ``virtual`` bus: that work happens in the clock's sleep before each deadline, so
+it only eats slack; if it ever made a tick late, that lateness is measured like any other.
+The CCU puts the loop in ZERO_SPEED and commands a ±20° sine (0.25 Hz), so the fin loop
+(``--controller``) really controls the plant throughout. Printed figures are measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import can
+
+DEG = math.pi / 180.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rate-hz", type=int, default=1000, help="base tick rate")
+    p.add_argument("--seconds", type=float, default=30.0, help="duration")
+    p.add_argument("--controller", default=None, help="pid1 | pid2 | mpc (default: mpc if built)")
+    p.add_argument(
+        "--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+        help="service configuration override (e.g. realtime.sched_fifo_priority=80)",
+    )  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+class PlantNode:
+    """The plant and its sensors/HPU/CCU on the other end of the virtual bus."""
+
+    def __init__(self, channel: str, tick_s: float, amplitude_deg: float = 20.0) -> None:
+        from fincontroller.can.codec import Codec
+        from hil.params import load_plant_params
+        from hil.plant import FinEhssPlant
+
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.codec = Codec()
+        self.fin = self.codec.encoder("FinAngleSensor")
+        self.swash = self.codec.encoder("SwashAngleSensor")
+        self.hpu = self.codec.encoder("HpuStatus")
+        self.ccu = self.codec.encoder("CcuCommand")
+        self.valve_id = self.codec.frame_id("ValveCommand")
+        self.plant = FinEhssPlant(load_plant_params(), speed_kn=0.0)
+        self.plant.reset(0.0, 0.0)
+        self.tick_s = tick_s
+        self.k = 0
+        self.current_a = 0.0
+        self.amplitude_deg = amplitude_deg
+        self.step_ns: list[int] = []
+        self._next_slow_ns = 0
+
+    def step(self) -> None:
+        t0 = time.perf_counter_ns()
+        bus = self.bus
+        while (msg := bus.recv(timeout=0)) is not None:
+            if msg.arbitration_id == self.valve_id:
+                _, sig = self.codec.decode(msg)
+                self.current_a = sig["ValveCurrent"] * 1e-3 if sig["ValveEnable"] else 0.0
+        p = self.plant
+        p.advance(self.current_a, self.tick_s)
+        bus.send(self.fin.pack(p.fin_angle_rad / DEG))
+        bus.send(self.swash.pack(p.swash_angle_rad / DEG))
+        k = self.k
+        now = time.monotonic_ns()
+        if now >= self._next_slow_ns:  # HPU/CCU free-run on real time, as real nodes do
+            self._next_slow_ns = now + 10_000_000
+            st = p.state
+            bus.send(self.hpu.pack(0, 1, st.p_a_pa * 1e-6, st.p_b_pa * 1e-6, 1.5, 80, 40))
+            t = k * self.tick_s  # the plant's (lock-step) time
+            cmd = self.amplitude_deg * math.sin(2 * math.pi * 0.25 * t) if t > 0.5 else 0.0
+            mode = 4 if t >= 0.2 else 0  # ZERO_SPEED once the loop is out of INIT
+            bus.send(self.ccu.pack(mode, cmd, 0.0, 0))
+        self.k = k + 1
+        self.step_ns.append(time.perf_counter_ns() - t0)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class LockstepClock:
+    """Real clock whose sleep first runs the plant node (lock-step, same thread)."""
+
+    def __init__(self, inner: Any, node: PlantNode) -> None:
+        self.inner = inner
+        self.node = node
+        self.monotonic_ns = inner.monotonic_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        self.node.step()
+        self.inner.sleep_until(deadline_ns)
+
+
+def run_bench(
+    rate_hz: int, seconds: float, controller: str | None, overrides: list[str]
+) -> dict[str, Any]:
+    from fincontroller.can.bus import ManagedBus
+    from fincontroller.can.codec import LOOP_INPUTS, Codec
+    from fincontroller.control.registry import available_controllers, build_fin_servo
+    from fincontroller.runtime.loop import ControlLoop, RealClock, percentiles_us
+    from fincontroller.runtime.rt import apply_thread_settings, freeze_gc
+    from fincontroller.service_config import bus_config, controller_config, service_config_from
+
+    ticks = max(1, round(rate_hz * seconds))
+    channel = f"bench-loop-{os.getpid()}"
+    tree = {
+        "can": {"interface": "virtual", "channel": channel},
+        "service": {"socket": "/nonexistent/bench.sock"},
+        "loop": {"rate_hz": rate_hz, "history_ticks": max(100, ticks)},
+    }
+    cfg = service_config_from(tree, overrides)
+    ccfg = controller_config(cfg)
+    name = controller or ("mpc" if "mpc" in available_controllers(ccfg) else "pid1")
+    servo = build_fin_servo(name, ccfg)
+    codec = Codec(cfg.can.dbc)
+    bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+    node = PlantNode(channel, 1.0 / rate_hz)
+    clock = LockstepClock(RealClock(spin_ns=cfg.loop.spin_us * 1000), node)
+    loop = ControlLoop(cfg, servo, bus, codec, clock)
+    loop.warm_up()
+    rt = [r.as_dict() for r in apply_thread_settings(cfg.realtime)]
+    frozen = freeze_gc(cfg.realtime)
+    if frozen is not None:
+        rt.append(frozen.as_dict())
+    modes_seen: set[str] = set()
+
+    def watch(_e: str, f: dict[str, Any]) -> None:
+        if "mode" in f:
+            modes_seen.add(str(f["mode"]))
+
+    wall0 = time.perf_counter()
+    loop.start()
+    loop.run(max_ticks=ticks)
+    wall = time.perf_counter() - wall0
+    loop.log.drain(watch)
+    status = loop.status()
+    node.close()
+    bus.close()
+    plant_step = percentiles_us(node.step_ns)
+    return {
+        "rate_hz": rate_hz,
+        "ticks": loop.ticks,
+        "seconds": round(wall, 3),
+        "controller": name,
+        "lateness_us": percentiles_us(loop.lateness.values()),
+        "overruns": loop.overruns,
+        "missed_ticks": loop.missed_ticks,
+        "fin_step_us": percentiles_us(loop.fin_step.values()),
+        "fin_steps": loop.fin_step.count,
+        "fin_deadline_misses": loop.fin_deadline_misses,
+        "plant_node_step_us": plant_step,
+        "final_mode": status["mode"],
+        "modes_seen": sorted(modes_seen),
+        "faults": status["faults"],
+        "fault_counts": status["fault_counts"],
+        "realtime": rt,
+        "python": sys.version.split()[0],
+    }
+
+
+def main(args: argparse.Namespace) -> int:
+    out = run_bench(args.rate_hz, args.seconds, args.controller, args.overrides)
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    lat, fin = out["lateness_us"], out["fin_step_us"]
+    print(
+        f"loop {out['rate_hz']} Hz, {out['ticks']} ticks in {out['seconds']} s, "
+        f"controller {out['controller']}, final mode {out['final_mode']}"
+    )
+    print(f"lateness us  p50 {lat['p50']}  p99 {lat['p99']}  max {lat['max']}")
+    print(f"overruns {out['overruns']}  missed ticks {out['missed_ticks']}")
+    print(
+        f"fin step us  p50 {fin['p50']}  p99 {fin['p99']}  max {fin['max']}  "
+        f"({out['fin_steps']} steps, {out['fin_deadline_misses']} past their deadline)"
+    )
+    print(f"faults {out['faults'] or 'none'}  counts {out['fault_counts']}")
+    return 0

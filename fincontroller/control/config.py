@@ -58,6 +58,7 @@ class ModelConfig:
     leakage_m3_s_pa: float = bounded(1.1e-11, min=0.0, max=1e-8)
     viscous_n_m_s_rad: float = bounded(0.0, min=0.0, max=1e9)
     discretisation: str = bounded("euler", choices=("euler", "zoh"))
+    kinematic_compensation: bool = True
 
     @property
     def pump_flow_max_m3_s(self) -> float:
@@ -106,9 +107,10 @@ class MpcConfig:
     horizon: int = bounded(20, min=1, max=200)
     q_angle: float = bounded(1.0e4, min=0.0, doc="Q on α_f − α*_fr [1/rad²]")
     q_rate: float = bounded(1.0e2, min=0.0, doc="Q on ω_f − ω*_fr [s²/rad²]")
-    r: float = bounded(30.0, min=0.0, min_exclusive=True, doc="R on ū [1/rad²]")
-    p: float = bounded(30.0, min=0.0, min_exclusive=True, doc="P on Φ·v̄ [1/rad²]")
+    r: float = bounded(100.0, min=0.0, min_exclusive=True, doc="R on ū [1/rad²]")
+    p: float = bounded(100.0, min=0.0, min_exclusive=True, doc="P on Φ·v̄ [1/rad²]")
     swash_rate_deg_s: float = bounded(750.0, min=1.0, max=1e5, doc="increment limit / Ts")
+    swash_lead_ts: float = bounded(0.0, min=0.0, max=10.0, doc="set-point lead τ/Ts")
     td: TdConfig = field(default_factory=lambda: TdConfig())
     eso: EsoConfig = field(default_factory=lambda: EsoConfig())
     solver: QpConfig = field(default_factory=lambda: QpConfig())

@@ -35,15 +35,17 @@ model:
   leakage_m3_s_pa: 1.1e-11          # total (pump internal + external)
   viscous_n_m_s_rad: 0.0
   discretisation: euler             # eq. 19 (paper); zoh also available
+  kinematic_compensation: true      # input v = α_s/cos α (rocker y = R sin α), see docs/tuning.md
 
 # ESO-based MPC (eq. 21–38); tuning rationale in docs/tuning.md.
 mpc:
   horizon: 20                       # N_p (×5 ms = 100 ms)
   q_angle: 1.0e4                    # Q on the angle error [1/rad²]
   q_rate: 1.0e2                     # Q on the rate error [s²/rad²]
-  r: 30.0                           # R on the swashplate increment [1/rad²]
-  p: 30.0                           # P on the swashplate-equivalent disturbance increment Φ·v̄
+  r: 100.0                          # R on the swashplate increment [1/rad²]
+  p: 100.0                          # P on the swashplate-equivalent disturbance increment Φ·v̄
   swash_rate_deg_s: 750.0           # increment limit ᾱ_s = 750°/s × Ts (full stroke ≈ 80 ms)
+  swash_lead_ts: 0.0                # set-point lead τ/Ts on the swashplate loop lag (0 = off)
   td:
     r0_deg_s2: 800.0                # planner acceleration bound r0
     h0_ts: 1.5                      # fhan filter step h0 = 1.5·Ts (h0 = Ts passes the target)

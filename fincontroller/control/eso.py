@@ -98,6 +98,13 @@ class NonlinearEso:
             raise ValueError("ESO gains give a non-Hurwitz error matrix (eq. 31)")
         if np.max(np.abs(np.linalg.eigvals(np.eye(4) + ts * m))) >= 1.0:
             raise ValueError("ESO gains too high for the sampling period (Euler not stable)")
+        # the same gains in the predict-then-correct order used by the law: ε⁺ = (I − L·c)·F·ε
+        f = np.eye(4) + ts * m
+        f[:, 0] = [1.0, 0.0, 0.0, 0.0]  # F = I + Ts·A_model (the model part has no ε1 column)
+        gains = ts * np.array(self.correction_gains)
+        pc = (np.eye(4) - np.outer(gains, [1.0, 0.0, 0.0, 0.0])) @ f
+        if np.max(np.abs(np.linalg.eigvals(pc))) >= 1.0:
+            raise ValueError("ESO gains unstable in the predict-correct order at this period")
         self.x1 = self.x2 = self.x3 = self.d = 0.0
 
     @property

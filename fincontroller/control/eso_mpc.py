@@ -44,6 +44,8 @@ class EsoMpcLaw:
         fin_limit_rad: float,
         command_feedforward: bool = True,
         eso_input_measured: bool = False,
+        kinematic_compensation: bool = True,
+        swash_lead: float = 0.0,
         name: str = "mpc",
     ) -> None:
         self.name = name
@@ -69,16 +71,27 @@ class EsoMpcLaw:
         self._u_app_prev = 0.0
         self._cmd_prev = math.nan
         self.command_feedforward = command_feedforward
+        self.kinematic = kinematic_compensation
+        self.swash_lead = swash_lead
+        self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
+        self._inv_c_prev = 1.0
         self.eso_input_measured = eso_input_measured
+
+    def _cos_of(self, fin_angle_rad: float) -> float:
+        if not self.kinematic:
+            return 1.0
+        c = math.cos(fin_angle_rad)
+        return c if c > self._cos_floor else self._cos_floor
 
     def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
         s = self.mpc.spec
         u0 = min(max(swash_angle_rad, s.u_min), s.u_max) if math.isfinite(swash_angle_rad) else 0.0
         x1 = fin_angle_rad if math.isfinite(fin_angle_rad) else 0.0
+        self._inv_c_prev = 1.0 / self._cos_of(x1)
         self.td.reset(x1, 0.0)
         self._cmd_prev = math.nan
         self._u_app_prev = u0
-        self.eso.reset(x1, u0)
+        self.eso.reset(x1, u0 * self._inv_c_prev)
         self._u_prev = u0
         self._xp1, self._xp2, self._xp3 = x1, 0.0, 0.0
         self._d_prev = self.eso.d
@@ -123,9 +136,17 @@ class EsoMpcLaw:
             u_app = spec.u_max
         elif u_app < spec.u_min:
             u_app = spec.u_min
+        # Kinematic input transformation: the pump flow turns the fin at Q/(A_e·R·cos α), so
+        # the linear model's input is the rate-equivalent swashplate v = α_s/cos α.
+        c = self._cos_of(fin_angle_rad)
+        inv_c = 1.0 / c
         eso = self.eso
-        u_in = 0.5 * (u_app + self._u_app_prev) if self.eso_input_measured else self._u_prev
+        if self.eso_input_measured:
+            u_in = 0.5 * (u_app + self._u_app_prev) * inv_c
+        else:
+            u_in = self._u_prev * self._inv_c_prev
         self._u_app_prev = u_app
+        self._inv_c_prev = inv_c
         eso.predict(u_in)
         eso.correct(fin_angle_rad)
         x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
@@ -153,22 +174,32 @@ class EsoMpcLaw:
         dhat = d - self._d_prev
         self._d_prev = d
         # 4. QP, checked, with fallback (eq. 25, 37, 38) and the applied move (eq. 27–29, 33)
-        u_prev = self._u_prev
-        mpc.update(xb, self._xref, u_prev, dhat)
+        v_prev = self._u_prev * inv_c
+        mpc.update(xb, self._xref, v_prev, dhat, inv_c)
         sv.solve()
         w = mpc.first_move(sv.eta, dhat)
         if not math.isfinite(w):
             w = 0.0
-        if w > spec.du_max:
-            w = spec.du_max
-        elif w < spec.du_min:
-            w = spec.du_min
-        u = u_prev + w
+        dw = spec.du_max * inv_c
+        if w > dw:
+            w = dw
+        elif w < spec.du_min * inv_c:
+            w = spec.du_min * inv_c
+        u = (v_prev + w) * c
         if u > spec.u_max:
             u = spec.u_max
         elif u < spec.u_min:
             u = spec.u_min
+        lead = self.swash_lead * (u - self._u_prev)
         self._u_prev = u
+        # Lead on the set-point (a first-order inverse of the swashplate loop's lag, τ = lead·Ts),
+        # so that the applied swashplate follows the planned one; u itself stays the MPC's input.
+        if lead != 0.0:
+            u = u + lead
+            if u > spec.u_max:
+                u = spec.u_max
+            elif u < spec.u_min:
+                u = spec.u_min
         tel.planned_reference_rad = alpha[0]
         tel.planned_rate_rad_s = omega[0]
         tel.swash_setpoint_rad = u
@@ -253,4 +284,6 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         fin_limit_rad=cfg.fin_limit_rad,
         command_feedforward=mc.td.command_feedforward,
         eso_input_measured=e.input == "measured",
+        kinematic_compensation=cfg.model.kinematic_compensation,
+        swash_lead=mc.swash_lead_ts,
     )

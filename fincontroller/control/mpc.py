@@ -155,18 +155,29 @@ class CondensedMpc:
     def n_var(self) -> int:
         return 2 * self.n
 
-    def update(self, xbar: np.ndarray, xref: np.ndarray, u_prev: float, dhat: float) -> None:
-        """Write g (from x̄(k) and the stacked reference X_r) and the bounds for this step."""
+    def update(
+        self,
+        xbar: np.ndarray,
+        xref: np.ndarray,
+        u_prev: float,
+        dhat: float,
+        scale: float = 1.0,
+    ) -> None:
+        """Write g (from x̄(k) and the stacked reference X_r) and the bounds for this step.
+
+        ``scale`` multiplies the swashplate limits for this step (the law's kinematic input
+        transformation widens them by 1/cos α); H and L never change.
+        """
         np.dot(self.Gx, xbar, out=self.g)
         np.dot(self.Gr, xref, out=self._tmp)
         self.g += self._tmp
         n = self.n
         s = self.spec
         shift = self.phi * dhat
-        self.lb[:n] = s.u_min - u_prev + shift
-        self.ub[:n] = s.u_max - u_prev + shift
-        self.lb[n:] = s.du_min
-        self.ub[n:] = s.du_max
+        self.lb[:n] = s.u_min * scale - u_prev + shift
+        self.ub[:n] = s.u_max * scale - u_prev + shift
+        self.lb[n:] = s.du_min * scale
+        self.ub[n:] = s.du_max * scale
         self.lb[n] += shift
         self.ub[n] += shift
 

@@ -1,0 +1,84 @@
+"""The composed law TD → ESO → MPC (build from config, limits, robustness, closed loop)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fincontroller.control.base import FinAngleLaw
+from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
+from fincontroller.control.model import eq17_coefficients
+from fincontroller.control.registry import available_controllers, build_fin_servo
+from fincontroller.controller_config import load_controller_config
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_controller_config()
+
+
+def test_registry_offers_and_builds_mpc(cfg):
+    assert "mpc" in available_controllers(cfg)
+    servo = build_fin_servo("mpc", cfg)
+    assert isinstance(servo.law, FinAngleLaw)
+    assert servo.decimation == 5
+
+
+def nominal_loop(law, cfg, command_deg, seconds, d_of_t=lambda t: 0.0, x0=0.0):
+    e = eq17_coefficients(physical_params(cfg))
+    x = np.array([math.radians(x0), 0.0, 0.0])
+    sw = 0.0
+    law.reset(x[0], 0.0)
+    fin, sps = [], []
+    for k in range(round(seconds / law.ts_s)):
+        t = k * law.ts_s
+        sp = law.step(math.radians(command_deg(t)), x[0], sw)
+        sps.append(sp)
+        for i in range(50):
+            sw += (sp - sw) * 0.1
+            # rocker kinematics y = R·sin α: the same flow turns the fin 1/cos α faster
+            dx3 = -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0]) + d_of_t(t + i * 1e-4)
+            x = x + 1e-4 * np.array([x[1], x[2], dx3])
+        fin.append(x[0])
+    return np.degrees(fin), np.array(sps)
+
+
+def test_step_on_the_nominal_model_without_overshoot_and_within_limits(cfg):
+    law = build_eso_mpc(cfg)
+    fin, sps = nominal_loop(law, cfg, lambda t: 40.0 if t >= 0.05 else 0.0, 1.6)
+    assert fin.max() <= 40.0 * 1.005
+    assert abs(fin[-1] - 40.0) < 0.05
+    assert np.all(np.abs(sps) <= cfg.swash_limit_rad + 1e-12)
+    du = cfg.mpc.swash_rate_deg_s * math.pi / 180 * cfg.fin_loop_period_s
+    # the set-point's increments respect the rate limit (scaled by 1/cos α at most 1/cos 43°)
+    assert np.max(np.abs(np.diff(sps))) <= du / math.cos(math.radians(43.0)) + 1e-9
+    t = law.telemetry
+    assert t.qp_fallbacks == 0 and t.qp_failures_in_row == 0
+
+
+def test_rejects_a_constant_load_disturbance(cfg):
+    law = build_eso_mpc(cfg)
+    fin, _ = nominal_loop(
+        law, cfg, lambda t: 10.0, 2.0, d_of_t=lambda t: 200.0 if t > 0.5 else 0.0, x0=10.0
+    )
+    assert abs(fin[-1] - 10.0) < 0.02
+    assert law.telemetry.disturbance_estimate == pytest.approx(200.0, rel=0.05)
+
+
+def test_non_finite_inputs_never_raise_and_hold(cfg):
+    law = build_eso_mpc(cfg)
+    law.reset(0.1, 0.05)
+    u0 = law.step(0.1, 0.1, 0.05)
+    for bad in (math.nan, math.inf):
+        u = law.step(0.2, bad, 0.05)
+        assert u == u0
+    assert law.telemetry.qp_fallbacks >= 2
+    u = law.step(0.2, 0.1, 0.05)
+    assert math.isfinite(u)
+
+
+def test_daqp_backend_selectable(cfg):
+    law = build_eso_mpc(cfg, backend="daqp")
+    assert law.solver.backend.name == "daqp"

@@ -1,0 +1,76 @@
+"""Nominal model (eq. 17–20)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from fincontroller.control.model import (
+    PhysicalParams,
+    continuous_model,
+    discretise,
+    eq17_coefficients,
+    fin_model,
+    no_load_rate_rad_s,
+)
+
+P = PhysicalParams(
+    pump_flow_max_m3_s=130e-6 * 1460 / 60,
+    swash_full_rad=math.radians(30.0),
+    area_m2=9.606e-3,
+    rocker_radius_m=0.3005,
+    bulk_modulus_pa=0.7e9,
+    line_volume_m3=3.5e-3,
+    inertia_kg_m2=1000.0,
+    leakage_m3_s_pa=1.1e-11,
+)
+TS = 0.005
+
+
+def test_eq17_numbers():
+    e = eq17_coefficients(P)
+    kappa = 2 * 0.7e9 / 3.5e-3
+    ar = 9.606e-3 * 0.3005
+    assert e.a2 == pytest.approx(ar**2 * kappa / 1000.0)
+    assert e.a3 == pytest.approx(1.1e-11 * kappa)
+    assert e.b == pytest.approx(ar * P.flow_gain * kappa / 1000.0)
+    # steady rate at full swash = pump flow / displacement: 1.0957 rad/s ≈ 63 °/s
+    assert e.rate_gain * math.radians(30.0) == pytest.approx(1.0957, abs=1e-3)
+    assert no_load_rate_rad_s(P, math.radians(30.0)) == pytest.approx(1.0957, abs=1e-3)
+    assert no_load_rate_rad_s(P, math.radians(30.0), math.radians(40.0)) > 1.4
+    assert 50.0 < e.hydraulic_frequency_rad_s < 70.0
+    assert 0.0 < e.damping_ratio < 0.1
+
+
+def test_euler_and_zoh():
+    m = continuous_model(eq17_coefficients(P))
+    de = discretise(m, TS, "euler")
+    np.testing.assert_allclose(de.a, np.eye(3) + TS * m.a)
+    np.testing.assert_allclose(de.b, TS * m.b)
+    dz = discretise(m, TS, "zoh")
+    np.testing.assert_allclose(dz.a, scipy.linalg.expm(m.a * TS), rtol=1e-12)
+    with pytest.raises(ValueError):
+        discretise(m, TS, "tustin")
+
+
+def test_incremental_form_reproduces_the_absolute_model():
+    e, inc = fin_model(P, TS)
+    d = discretise(continuous_model(e), TS)
+    rng = np.random.default_rng(0)
+    n = 60
+    u = rng.normal(scale=0.1, size=n)
+    dist = rng.normal(scale=10.0, size=n)
+    x = np.zeros((n + 1, 3))
+    x[0] = [0.1, 0.2, -0.5]
+    for k in range(n):
+        x[k + 1] = d.a @ x[k] + d.b[:, 0] * u[k] + d.d[:, 0] * dist[k]
+    y = x @ d.c.T
+    for k in range(1, n - 1):
+        xb = np.r_[x[k] - x[k - 1], y[k - 1]]
+        xb1 = np.r_[x[k + 1] - x[k], y[k]]
+        pred = inc.a @ xb + inc.b[:, 0] * (u[k] - u[k - 1]) + inc.d[:, 0] * (dist[k] - dist[k - 1])
+        np.testing.assert_allclose(pred, xb1, atol=1e-12)
+        np.testing.assert_allclose(inc.c @ xb, y[k], atol=1e-12)

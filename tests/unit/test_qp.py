@@ -1,0 +1,52 @@
+"""QP backends agree with an independent exact solver (quadprog) over a closed loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
+from fincontroller.control.model import eq17_coefficients
+from fincontroller.control.qp import QpSettings, QuadprogReference, make_backend
+from fincontroller.controller_config import load_controller_config
+
+
+def closed_loop(backend: str, steps: int = 160):
+    """The law against its own nominal model (fine Euler), a step that saturates everything;
+    every QP the law hands its backend is also solved by quadprog."""
+    cfg = load_controller_config()
+    law = build_eso_mpc(cfg, backend=backend)
+    ref = QuadprogReference(law.mpc.H, law.mpc.L)
+    e = eq17_coefficients(physical_params(cfg))
+    x = np.zeros(3)
+    law.reset(0.0, 0.0)
+    diffs, solved = [], 0
+    sw = 0.0
+    for k in range(steps):
+        cmd = math.radians(40.0) if k >= 2 else 0.0
+        sp = law.step(cmd, x[0], sw)
+        sv = law.solver
+        if not sv.skipped:
+            assert not sv.last_fallback
+            assert ref.solve(law.mpc.g, law.mpc.lb, law.mpc.ub)
+            diffs.append(np.max(np.abs(sv.eta - ref.x)))
+            solved += 1
+        for _ in range(50):
+            sw += (sp - sw) * 0.1
+            x = x + 1e-4 * np.array([x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw])
+    return np.array(diffs), solved
+
+
+@pytest.mark.parametrize("backend", ["proxqp", "daqp"])
+def test_backends_match_quadprog_over_a_closed_loop(backend):
+    diffs, solved = closed_loop(backend)
+    assert solved >= 20  # the constraints really bound for a good part of the run
+    assert diffs.max() <= 1e-6
+
+
+def test_unknown_backend():
+    h = np.eye(2)
+    with pytest.raises(ValueError):
+        make_backend("osqp", h, h, np.zeros(2), -np.ones(2), np.ones(2), QpSettings())

@@ -70,6 +70,7 @@ class EsoMpcLaw:
         self._d_prev = 0.0
         self._u_app_prev = 0.0
         self._cmd_prev = math.nan
+        self._preview_cmd = math.nan
         self.command_feedforward = command_feedforward
         self.kinematic = kinematic_compensation
         self.swash_lead = swash_lead
@@ -90,6 +91,7 @@ class EsoMpcLaw:
         self._inv_c_prev = 1.0 / self._cos_of(x1)
         self.td.reset(x1, 0.0)
         self._cmd_prev = math.nan
+        self._preview_cmd = math.nan
         self._u_app_prev = u0
         self.eso.reset(x1, u0 * self._inv_c_prev)
         self._u_prev = u0
@@ -127,7 +129,16 @@ class EsoMpcLaw:
             if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
                 rate = 0.0  # faster than the pump can follow: a set-point jump, hold it
         self._cmd_prev = cmd
-        self.td.preview(cmd, alpha, omega, acc, rate, lim)
+        if rate == 0.0 and cmd == self._preview_cmd:
+            # Held command and the planner advanced along the last preview: the new preview is
+            # the old one shifted by a step plus one more planner step (identical numbers).
+            alpha[:-1] = alpha[1:]
+            omega[:-1] = omega[1:]
+            acc[:-1] = acc[1:]
+            alpha[-1], omega[-1], acc[-1] = self.td._advance(alpha[-2], omega[-2], cmd)
+        else:
+            self.td.preview(cmd, alpha, omega, acc, rate, lim)
+        self._preview_cmd = cmd if rate == 0.0 else math.nan
         self.td.alpha = alpha[1]
         self.td.omega = omega[1]
         # 2. ESO with the applied, saturated swashplate angle (eq. 30)

@@ -1,0 +1,141 @@
+"""Time the fin-loop step (TD + ESO + MPC + swashplate PD) over a recorded closed-loop step.
+
+A closed-loop step response (0 → 40°, 18 kn, 0.02° sensor noise) is recorded once with the
+offline simulator (``hil.sim``; ``--source nominal`` uses the controller's own model instead),
+then replayed: every fin-loop step feeds the recorded measurements to a fresh law + PD and
+times ``law.step`` + ``pd.step``. Each QP the law hands its backend is also solved by an
+independent exact solver (quadprog, cold), and the largest difference is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
+from fincontroller.control.model import eq17_coefficients
+from fincontroller.control.qp import QuadprogReference
+from fincontroller.control.registry import swash_pd_from_config
+from fincontroller.controller_config import load_controller_config
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--horizon", type=int, default=20, help="N_p (default 20)")
+    p.add_argument("--backend", choices=("proxqp", "daqp"), default="proxqp")
+    p.add_argument("--steps", type=int, default=2000, help="fin-loop steps to time")
+    p.add_argument("--source", choices=("hil", "nominal"), default="hil")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _record_hil(overrides: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from hil.sim import simulate
+
+    r = simulate("step-0-40", "mpc", controller_overrides=overrides, noise_deg=0.02)
+    tr = r.trace
+    return tr["command_rad"][::5], tr["fin_meas_rad"][::5], tr["swash_meas_rad"][::5]
+
+
+def _record_nominal(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    law = build_eso_mpc(cfg)
+    e = eq17_coefficients(physical_params(cfg))
+    x = np.zeros(3)
+    sw = 0.0
+    law.reset(0.0, 0.0)
+    cmd, fin, swm = [], [], []
+    for k in range(520):
+        c = math.radians(40.0) if k >= 20 else 0.0
+        cmd.append(c)
+        fin.append(x[0])
+        swm.append(sw)
+        sp = law.step(c, x[0], sw)
+        for _ in range(50):
+            sw += (sp - sw) * 0.1
+            x = x + 1e-4 * np.array(
+                [x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0])]
+            )
+    return np.array(cmd), np.array(fin), np.array(swm)
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if a.size else 0.0
+
+
+def main(args: argparse.Namespace) -> int:
+    overrides = [f"mpc.horizon={args.horizon}", f"mpc.solver.backend={args.backend}"]
+    cfg = load_controller_config(overrides=overrides)
+    if args.source == "hil":
+        cmd, fin, swm = _record_hil(overrides)
+    else:
+        cmd, fin, swm = _record_nominal(cfg)
+    law = build_eso_mpc(cfg)
+    pd = swash_pd_from_config(cfg)
+    ref = QuadprogReference(law.mpc.H, law.mpc.L)
+    be = law.solver.backend
+    inner = be.solve
+    qp_ns: list[int] = []
+
+    def timed_solve(g, lb, ub):  # wraps the backend: time only the solver call
+        t0 = time.perf_counter_ns()
+        ok = inner(g, lb, ub)
+        qp_ns.append(time.perf_counter_ns() - t0)
+        return ok
+
+    be.solve = timed_solve  # type: ignore[method-assign]
+    step_ns = np.empty(args.steps, dtype=np.int64)
+    iters: list[int] = []
+    skipped = 0
+    fallbacks = 0
+    max_diff = 0.0
+    n_rec = len(cmd)
+    perf = time.perf_counter_ns
+    for k in range(args.steps):
+        i = k % n_rec
+        if i == 0:
+            law.reset(fin[0], swm[0])
+            pd.reset(0.0)
+        t0 = perf()
+        sp = law.step(float(cmd[i]), float(fin[i]), float(swm[i]))
+        pd.step(sp, float(swm[i]))
+        step_ns[k] = perf() - t0
+        sv = law.solver
+        if sv.skipped:
+            skipped += 1
+        else:
+            iters.append(sv.iterations)
+            fallbacks += int(sv.last_fallback)
+        if ref.solve(law.mpc.g, law.mpc.lb, law.mpc.ub):
+            max_diff = max(max_diff, float(np.max(np.abs(sv.eta - ref.x))))
+        else:
+            max_diff = math.inf
+    us = step_ns / 1e3
+    qp_us = np.array(qp_ns) / 1e3
+    it = np.array(iters)
+    out = {
+        "horizon": args.horizon,
+        "backend": args.backend,
+        "steps": args.steps,
+        "fin_step_us": {"p50": _pct(us, 50), "p99": _pct(us, 99), "max": float(us.max())},
+        "qp_solve_us": {
+            "p50": _pct(qp_us, 50),
+            "p99": _pct(qp_us, 99),
+            "max": float(qp_us.max()) if qp_us.size else 0.0,
+        },
+        "qp_iterations": {
+            "p50": _pct(it, 50),
+            "max": int(it.max()) if it.size else 0,
+        },
+        "qp_skipped_fraction": skipped / args.steps,
+        "qp_fallbacks": fallbacks,
+        "max_abs_diff_vs_reference": max_diff,
+        "source": args.source,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key, val in out.items():
+            print(f"{key}: {val}")
+    return 0

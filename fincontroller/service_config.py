@@ -103,6 +103,11 @@ class SupervisionSection:
     overrun_trip_streak: int = bounded(5, min=1, max=10_000)
     bus_trip_s: float = bounded(0.1, min=0.0, max=10.0)
     warning_hold_s: float = bounded(2.0, min=0.0, max=600.0, doc="status lists recent warnings")
+    safe_state: str = bounded(
+        "valve_neutral",
+        choices=("valve_neutral", "swash_zero"),
+        doc="STANDBY/FAULT output: valve neutral (0 A), or swashplate PD to 0° (docs/operator.md)",
+    )
 
 
 @dataclass(frozen=True)

@@ -309,6 +309,8 @@ class ControlLoop:
         self.e2e_total = 0
         self._qp_iter_max = 0
         self._servo_running = False
+        self._safe_swash = cfg.supervision.safe_state == "swash_zero"
+        self._safe_running = False
         self._stop = False
         self.stopping = False
         self.start_ns = 0
@@ -436,6 +438,7 @@ class ControlLoop:
             if not self._servo_running:
                 servo.reset(fin, swash)
                 self._servo_running = True
+                self._safe_running = False
             if servo.fin_step_due:
                 t0 = self.clock.monotonic_ns()
                 valve = servo.tick(cmd, fin, swash)
@@ -491,12 +494,14 @@ class ControlLoop:
         elif mode is Mode.INIT and self._sensors_valid(now):
             modes.startup_complete()
             self.log.put("startup_complete", {"mode": "STANDBY"})
-        if not math.isfinite(valve):
+        enable = 1
+        if modes.mode not in ACTIVE_MODES:
+            valve, enable = self._safe_valve(modes.mode)
+        elif not math.isfinite(valve):
             valve = 0.0
         self.valve_a = valve
 
         # outputs
-        enable = 1 if (modes.mode in ACTIVE_MODES) else 0
         self.bus.send(self._valve.pack(enable, valve * 1000.0))
         t = self.ticks
         if t % self._status_every == 0:
@@ -511,6 +516,34 @@ class ControlLoop:
                 reconnect(now * 1e-9)
 
     # -- pieces -----------------------------------------------------------------------------
+    def _safe_valve(self, mode: Mode) -> tuple[float, int]:
+        """Valve output in STANDBY / FAULT / INIT: ``(current A, enable)``.
+
+        ``valve_neutral`` (default): 0 A, driver disabled. ``swash_zero``: in STANDBY and
+        FAULT, drive the swashplate to 0° with the swashplate PD while the swashplate sensor
+        is trustworthy (a pump without a centring spring keeps its displacement when the valve
+        is merely neutral, and the fin keeps moving); otherwise 0 A, disabled.
+        """
+        if self._safe_swash and mode is not Mode.INIT:
+            sup = self.sup
+            swash = self.swash_rad
+            trusted = (
+                sup.by_name["swash_sensor_timeout"].level is Level.NONE
+                and sup.by_name["swash_sensor_e2e"].level is not Level.TRIP
+                and sup.by_name["non_finite"].level is Level.NONE
+                and math.isfinite(swash)
+            )
+            if trusted:
+                pd = self.servo.pd
+                if not self._safe_running:
+                    pd.reset(-swash)
+                    self._safe_running = True
+                i = pd.step(0.0, swash)
+                if math.isfinite(i):
+                    return i, 1
+        self._safe_running = False
+        return 0.0, 0
+
     def _receive(self, now: int) -> None:
         x = self.x
         ids = self._ids

@@ -470,3 +470,41 @@ def test_bench_loop_smoke() -> None:
         assert set(out[key]) == {"p50", "p99", "max"}
     assert isinstance(out["overruns"], int)
     assert "STANDBY" in out["modes_seen"]
+
+
+def test_safe_state_swash_zero_drives_the_swashplate_to_neutral() -> None:
+    r = Rig(["supervision.safe_state=swash_zero"])
+    active_rig(r, 0.0)
+    assert r.request("setpoint", 30.0 * DEG).accepted
+    r.tick(100)  # accelerating: the swashplate is well off zero
+    assert abs(r.plant.swash) > 5 * DEG
+    r.script.fin_override_deg = 44.7  # over-travel trip
+    r.until(lambda: r.mode is Mode.FAULT, 5)
+    r.flush()
+    assert r.valve[-1][0] == 1  # the valve is driven, not left neutral ...
+    r.script.fin_override_deg = None
+    r.tick(300)
+    assert abs(r.plant.swash) < 0.2 * DEG  # ... until the swashplate is at zero
+    fin_then = r.plant.fin
+    r.tick(500)
+    assert abs(r.plant.fin - fin_then) < 0.5 * DEG  # and the fin is held
+    # without a trustworthy swashplate sensor: 0 A, driver disabled, at once
+    r.script.send_swash = False
+    r.tick(3)
+    r.flush()
+    assert r.valve[-1] == (0, 0.0)
+    r.close()
+
+
+def test_safe_state_valve_neutral_leaves_a_displaced_swashplate() -> None:
+    """Why swash_zero exists: with only a neutral valve the pump keeps its displacement."""
+    r = Rig()
+    active_rig(r, 0.0)
+    assert r.request("setpoint", 30.0 * DEG).accepted
+    r.tick(100)
+    swash = r.plant.swash
+    r.script.fin_override_deg = 44.7
+    r.until(lambda: r.mode is Mode.FAULT, 5)
+    r.script.fin_override_deg = None
+    r.tick(300)
+    assert r.plant.swash == pytest.approx(swash, abs=0.5 * DEG)

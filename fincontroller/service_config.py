@@ -87,7 +87,7 @@ class SupervisionSection:
     sensor_timeout_cycles: float = bounded(
         2.0,
         min=1.5,
-        max=50.0,
+        max=500.0,
         doc="timeout = k × DBC cycle time; production keeps k ≤ 2 (detection ≤ 3 cycles), "
         "HIL over ptys on a shared VM needs more (deploy/hil.yaml)",
     )

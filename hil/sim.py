@@ -153,7 +153,7 @@ def simulate(
         state = plant.state
     wall = time.perf_counter() - wall0
 
-    m = scenario_metrics(sc, tr, plant, params)
+    m = scenario_metrics(sc, tr, params, plant_extremes(plant))
     m["controller"] = controller
     m["wall_s"] = round(wall, 3)
     return SimResult(metrics={k: m.get(k) for k in METRIC_KEYS}, trace=tr, scenario=sc, plant=plant)
@@ -163,18 +163,32 @@ def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
 
+def plant_extremes(plant: FinEhssPlant) -> dict[str, float]:
+    """The extremes the plant recorded at its integration step (finer than any trace)."""
+    return {
+        "max_abs_fin_rad": plant.max_abs_fin_rad,
+        "max_abs_swash_rad": plant.max_abs_swash_rad,
+        "max_pressure_pa": plant.max_pressure_pa,
+        "stop_contact_s": plant.stop_contact_s,
+    }
+
+
 def scenario_metrics(
-    sc: Scenario, tr: dict[str, np.ndarray], plant: FinEhssPlant, params: PlantParams
+    sc: Scenario, tr: dict[str, np.ndarray], params: PlantParams, extremes: dict[str, float]
 ) -> dict[str, Any]:
-    """The metrics of the ``--json`` object for one run (null where they do not apply)."""
+    """The metrics of the ``--json`` object for one run (null where they do not apply).
+
+    ``tr`` needs ``t_s`` (scenario time), ``fin_rad`` and ``command_rad``; ``extremes`` the
+    keys of :func:`plant_extremes`.
+    """
     t = tr["t_s"]
     y = np.degrees(tr["fin_rad"])
     cmd = np.degrees(tr["command_rad"])
     out: dict[str, Any] = {"scenario": sc.name}
-    out["max_abs_angle_deg"] = _r(math.degrees(plant.max_abs_fin_rad), 3)
-    out["max_abs_swash_deg"] = _r(math.degrees(plant.max_abs_swash_rad), 3)
-    out["max_pressure_mpa"] = _r(plant.max_pressure_pa / 1e6, 3)
-    out["limit_contact_s"] = _r(plant.stop_contact_s, 4)
+    out["max_abs_angle_deg"] = _r(math.degrees(extremes["max_abs_fin_rad"]), 3)
+    out["max_abs_swash_deg"] = _r(math.degrees(extremes["max_abs_swash_rad"]), 3)
+    out["max_pressure_mpa"] = _r(extremes["max_pressure_pa"] / 1e6, 3)
+    out["limit_contact_s"] = _r(extremes["stop_contact_s"], 4)
     out["iae_deg_s"] = _r(metrics.iae(t, cmd, y), 4)
 
     if sc.kind in ("step", "flapping"):

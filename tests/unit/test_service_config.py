@@ -55,7 +55,7 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         (MINIMAL, ["loop.fin_rate_hz=300"], "loop.fin_rate_hz: 300 must divide"),
         (MINIMAL, ["realtime.sched_fifo_priority=120"], "realtime.sched_fifo_priority: 120"),
         (MINIMAL, ["supervision.startup_grace_s=-1"], "supervision.startup_grace_s"),
-        (MINIMAL, ["supervision.sensor_timeout_cycles=60"], "supervision.sensor_timeout_cycles"),
+        (MINIMAL, ["supervision.sensor_timeout_cycles=600"], "supervision.sensor_timeout_cycles"),
         (MINIMAL, ["supervision.hpu.charge_trip_mpa=2.0"], "supervision.hpu.charge_trip_mpa"),
         (MINIMAL, ["supervision.follow_up.trip_s=0.5"], "supervision.follow_up.trip_s"),
         (MINIMAL, ["controller.name=lqr"], "controller.name: expected one of"),

@@ -53,7 +53,7 @@ def _record_nominal(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         swm.append(sw)
         sp = law.step(c, x[0], sw)
         for _ in range(50):
-            sw += (sp - sw) * 0.1
+            sw += (sp - sw) * 1e-4 / 0.010
             x = x + 1e-4 * np.array(
                 [x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0])]
             )

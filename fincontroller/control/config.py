@@ -59,6 +59,7 @@ class ModelConfig:
     viscous_n_m_s_rad: float = bounded(0.0, min=0.0, max=1e9)
     discretisation: str = bounded("euler", choices=("euler", "zoh"))
     kinematic_compensation: bool = True
+    swash_time_constant_s: float = bounded(0.0, min=0.0, max=0.5, doc="swashplate loop lag")
 
     @property
     def pump_flow_max_m3_s(self) -> float:
@@ -85,6 +86,7 @@ class EsoConfig:
     gamma: float = bounded(0.95, min=0.75, max=1.0, min_exclusive=True)
     lam: float = bounded(1.0, min=1e-9, max=1e9, min_exclusive=True)
     input: str = bounded("setpoint", choices=("setpoint", "measured"))
+    discretisation: str = bounded("euler", choices=("euler", "zoh"))
 
 
 @dataclass(frozen=True)

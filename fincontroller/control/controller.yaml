@@ -34,8 +34,9 @@ model:
   inertia_kg_m2: 1000.0             # fin + rocker + added inertia
   leakage_m3_s_pa: 1.1e-11          # total (pump internal + external)
   viscous_n_m_s_rad: 0.0
-  discretisation: euler             # eq. 19 (paper); zoh also available
+  discretisation: zoh               # eq. 19: euler (the paper) | zoh (exact hold, default: see docs/tuning.md)
   kinematic_compensation: true      # input v = α_s/cos α (rocker y = R sin α), see docs/tuning.md
+  swash_time_constant_s: 0.010      # swashplate loop (PD + valve) as a first-order lag; 0 = eq. 17
 
 # ESO-based MPC (eq. 21–38); tuning rationale in docs/tuning.md.
 mpc:
@@ -57,7 +58,8 @@ mpc:
     k: [4.0, 6.0, 4.0, 1.0]         # k_o1…k_o4: M_K (eq. 31) with all roots at −1
     gamma: 0.95                     # fal exponents α_i = iγ − (i−1)
     lam: 1.0                        # λ of fal, on the scaled error θ³·e
-    input: setpoint                 # u of eq. 30: the saturated set-point u*(k−1) | measured
+    input: measured                 # u of eq. 30: measured swashplate (saturated) | setpoint
+    discretisation: zoh             # model part of eq. 30: euler (as printed) | zoh (exact)
   solver:
     backend: proxqp                 # proxqp | daqp
     eps_abs: 1.0e-9

@@ -30,6 +30,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.linalg
 
 
 def fal(e: float, alpha: float, delta: float) -> float:
@@ -53,13 +54,16 @@ class NonlinearEso:
     """The observer of eq. 30 for ẋ3 = −a3·x3 − a2·x2 + b·u + d, sampled every ``ts``."""
 
     __slots__ = (
+        "_ad",
         "_alphas",
+        "_bd",
         "_k",
         "_lin",
         "a2",
         "a3",
         "b",
         "d",
+        "discretisation",
         "gamma",
         "lam",
         "theta",
@@ -80,6 +84,7 @@ class NonlinearEso:
         gamma: float,
         lam: float,
         ts: float,
+        discretisation: str = "euler",
     ) -> None:
         if len(k) != 4:
             raise ValueError("k needs four gains k_o1…k_o4")
@@ -93,14 +98,32 @@ class NonlinearEso:
         self._alphas = fal_exponents(gamma)
         # λ^(α_i − 1): the linear-zone slope of g_i.
         self._lin = tuple(lam ** (a - 1.0) for a in self._alphas)
+        # Model part of the prediction: Euler as eq. 30, or the exact (zero-order hold)
+        # transition of the same linear model — the hydraulic mode has ω_h·Ts ≈ 0.3, where
+        # Euler's phase and gain errors show up as a spurious disturbance.
+        model = np.array(
+            [[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -a2, -a3, 1.0], [0.0] * 4]
+        )
+        if discretisation == "euler":
+            ad, bd = np.eye(4) + ts * model, np.array([0.0, 0.0, ts * b, 0.0])
+        elif discretisation == "zoh":
+            big = np.zeros((5, 5))
+            big[:4, :4] = model
+            big[2, 4] = b
+            ex = scipy.linalg.expm(big * ts)
+            ad, bd = ex[:4, :4], ex[:4, 4]
+        else:
+            raise ValueError(f"unknown ESO discretisation {discretisation!r} (euler, zoh)")
+        self.discretisation = discretisation
+        self._ad = tuple(tuple(float(v) for v in row) for row in ad)
+        self._bd = tuple(float(v) for v in bd)
         m = self.error_matrix
         if np.max(np.linalg.eigvals(m).real) >= 0.0:
             raise ValueError("ESO gains give a non-Hurwitz error matrix (eq. 31)")
         if np.max(np.abs(np.linalg.eigvals(np.eye(4) + ts * m))) >= 1.0:
             raise ValueError("ESO gains too high for the sampling period (Euler not stable)")
         # the same gains in the predict-then-correct order used by the law: ε⁺ = (I − L·c)·F·ε
-        f = np.eye(4) + ts * m
-        f[:, 0] = [1.0, 0.0, 0.0, 0.0]  # F = I + Ts·A_model (the model part has no ε1 column)
+        f = ad
         gains = ts * np.array(self.correction_gains)
         pc = (np.eye(4) - np.outer(gains, [1.0, 0.0, 0.0, 0.0])) @ f
         if np.max(np.abs(np.linalg.eigvals(pc))) >= 1.0:
@@ -137,11 +160,19 @@ class NonlinearEso:
 
     def predict(self, u: float) -> None:
         """The model part of eq. 30 over one period with applied swashplate ``u``."""
-        ts = self.ts
-        x2, x3 = self.x2, self.x3
-        self.x1 += ts * x2
-        self.x2 = x2 + ts * x3
-        self.x3 = x3 + ts * (self.d - self.a3 * x3 - self.a2 * x2 + self.b * u)
+        (r0, r1, r2, r3), b = self._ad, self._bd
+        x = (self.x1, self.x2, self.x3, self.d)
+        if self.discretisation == "euler":
+            ts = self.ts
+            x1, x2, x3, d = x
+            self.x1 = x1 + ts * x2
+            self.x2 = x2 + ts * x3
+            self.x3 = x3 + ts * (d - self.a3 * x3 - self.a2 * x2 + self.b * u)
+            return
+        self.x1 = r0[0] * x[0] + r0[1] * x[1] + r0[2] * x[2] + r0[3] * x[3] + b[0] * u
+        self.x2 = r1[0] * x[0] + r1[1] * x[1] + r1[2] * x[2] + r1[3] * x[3] + b[1] * u
+        self.x3 = r2[0] * x[0] + r2[1] * x[1] + r2[2] * x[2] + r2[3] * x[3] + b[2] * u
+        self.d = r3[3] * x[3]
 
     def correct(self, y: float) -> None:
         """The correction part of eq. 30 with measured fin angle ``y``."""

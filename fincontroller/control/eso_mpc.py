@@ -59,9 +59,13 @@ class EsoMpcLaw:
         self.telemetry = FinLoopTelemetry()
         n = self.mpc.n
         nx = self.mpc.nx
-        self._alpha = np.zeros(n + 2)
-        self._omega = np.zeros(n + 2)
-        self._acc = np.zeros(n + 1)
+        self._alpha = np.zeros(n + 3)
+        self._omega = np.zeros(n + 3)
+        self._acc = np.zeros(n + 2)
+        self.lagged = nx == 6  # the model carries the swashplate lag (state α_s)
+        self._jerk = np.zeros(n + 1)
+        self._sref = np.zeros(n + 1)
+        self._sp = 0.0
         self._xbar = np.zeros(nx)
         self._xref = np.zeros(n * nx)
         self._xr = self._xref.reshape(n, nx)
@@ -96,6 +100,7 @@ class EsoMpcLaw:
         self.eso.reset(x1, u0 * self._inv_c_prev)
         self._u_prev = u0
         self._xp1, self._xp2, self._xp3 = x1, 0.0, 0.0
+        self._sp = u0 * self._inv_c_prev
         self._d_prev = self.eso.d
         sv = self.solver
         sv.fallbacks = sv.failures_in_row = sv.solves = 0
@@ -169,19 +174,39 @@ class EsoMpcLaw:
         ts = self.ts_s
         xp2 = self._xp2
         xb = self._xbar
+        xr = self._xr
+        n = mpc.n
         xb[0] = ts * xp2
         xb[1] = x2 - xp2
         xb[2] = x3 - self._xp3
-        xb[3] = x1 - ts * xp2
-        xb[4] = xp2
-        self._xp1, self._xp2, self._xp3 = x1, x2, x3
-        xr = self._xr
-        n = mpc.n
         np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
         np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
         np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])
-        xr[:, 3] = alpha[0:n]
-        xr[:, 4] = omega[0:n]
+        if self.lagged:
+            # α_s (rate-equivalent) is measured; its reference realises the planned jerk:
+            # α_s* = (ȧ* + a3·a* + a2·ω*)/K_fb (eq. 17 solved for the input)
+            s_now = u_app * inv_c
+            xb[3] = s_now - self._sp
+            xb[4] = x1 - ts * xp2
+            xb[5] = xp2
+            self._sp = s_now
+            e17 = self.eq17
+            jerk, sref = self._jerk, self._sref
+            np.subtract(acc[1 : n + 2], acc[0 : n + 1], out=jerk)
+            np.multiply(acc[0 : n + 1], e17.a3 * ts, out=sref)
+            jerk += sref
+            np.multiply(omega[0 : n + 1], e17.a2 * ts, out=sref)
+            jerk += sref
+            np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
+            np.subtract(sref[1 : n + 1], sref[0:n], out=xr[:, 3])
+            xr[:, 4] = alpha[0:n]
+            xr[:, 5] = omega[0:n]
+        else:
+            xb[3] = x1 - ts * xp2
+            xb[4] = xp2
+            xr[:, 3] = alpha[0:n]
+            xr[:, 4] = omega[0:n]
+        self._xp1, self._xp2, self._xp3 = x1, x2, x3
         dhat = d - self._d_prev
         self._d_prev = d
         # 4. QP, checked, with fallback (eq. 25, 37, 38) and the applied move (eq. 27–29, 33)
@@ -245,7 +270,8 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         raise ValueError("controller configuration has no mpc section")
     ts = cfg.fin_loop_period_s
     phys = physical_params(cfg)
-    eq17, model = fin_model(phys, ts, cfg.model.discretisation)
+    tau = cfg.model.swash_time_constant_s
+    eq17, model = fin_model(phys, ts, cfg.model.discretisation, tau)
     umax = cfg.swash_limit_rad
     du = mc.swash_rate_deg_s * DEG * ts
     spec = MpcSpec(
@@ -259,7 +285,7 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         du_min=-du,
         du_max=du,
     )
-    mpc = CondensedMpc(model, spec)
+    mpc = CondensedMpc(model, spec, phi=1.0 / eq17.b if tau > 0.0 else None)
     s = mc.solver
     settings = QpSettings(
         eps_abs=s.eps_abs,
@@ -284,7 +310,15 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
     )
     e = mc.eso
     eso = NonlinearEso(
-        eq17.a2, eq17.a3, eq17.b, theta=e.theta, k=e.k, gamma=e.gamma, lam=e.lam, ts=ts
+        eq17.a2,
+        eq17.a3,
+        eq17.b,
+        theta=e.theta,
+        k=e.k,
+        gamma=e.gamma,
+        lam=e.lam,
+        ts=ts,
+        discretisation=e.discretisation,
     )
     return EsoMpcLaw(
         td=td,

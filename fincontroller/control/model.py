@@ -117,12 +117,30 @@ class LinearModel:
     c: np.ndarray
 
 
-def continuous_model(e: Eq17) -> LinearModel:
-    """Eq. 18: x = [x1, x2, x3], u = α_s, output y = [x1, x2]."""
-    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -e.a2, -e.a3]])
-    b = np.array([[0.0], [0.0], [e.b]])
-    d = np.array([[0.0], [0.0], [1.0]])
-    c = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+def continuous_model(e: Eq17, swash_tau_s: float = 0.0) -> LinearModel:
+    """Eq. 18: x = [x1, x2, x3], u = α_s, output y = [x1, x2].
+
+    With ``swash_tau_s`` > 0 the swashplate loop (PD + servo valve) is added as a first-order
+    lag α̇_s = (α_sr − α_s)/τ: x = [x1, x2, x3, α_s] and u = α_sr, the set-point.
+    """
+    if swash_tau_s <= 0.0:
+        a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -e.a2, -e.a3]])
+        b = np.array([[0.0], [0.0], [e.b]])
+        d = np.array([[0.0], [0.0], [1.0]])
+        c = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        return LinearModel(a, b, d, c)
+    t = swash_tau_s
+    a = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, -e.a2, -e.a3, e.b],
+            [0.0, 0.0, 0.0, -1.0 / t],
+        ]
+    )
+    b = np.array([[0.0], [0.0], [0.0], [1.0 / t]])
+    d = np.array([[0.0], [0.0], [1.0], [0.0]])
+    c = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
     return LinearModel(a, b, d, c)
 
 
@@ -156,7 +174,9 @@ def incremental(md: LinearModel) -> LinearModel:
     return LinearModel(a, b, d, c)
 
 
-def fin_model(p: PhysicalParams, ts: float, method: str = "euler") -> tuple[Eq17, LinearModel]:
+def fin_model(
+    p: PhysicalParams, ts: float, method: str = "euler", swash_tau_s: float = 0.0
+) -> tuple[Eq17, LinearModel]:
     """Eq. 17 coefficients and the incremental discrete model (eq. 17–20) in one call."""
     e = eq17_coefficients(p)
-    return e, incremental(discretise(continuous_model(e), ts, method))
+    return e, incremental(discretise(continuous_model(e, swash_tau_s), ts, method))

@@ -16,7 +16,11 @@ g = G_x·x̄(k) + G_r·X_r and the bounds change, written into preallocated buff
 Applied increment (eq. 27, 29, 36): w_0 = ū*_0 + μ,  μ = Φ(v̄*_0 − d̂),  Φ = (B̄ᵀB̄)⁻¹B̄ᵀD̄,
 with d̂ the increment of the ESO's disturbance estimate. For conditioning, the second half of η
 is held in swashplate-equivalent units ṽ = Φ·v̄ (a change of variables: it enters the
-prediction through D̄/Φ, and its weight is P̃ = P/Φ², configured directly as ``p``).
+prediction through D̄/Φ = B̄, and its weight is P̃ = P/Φ², configured directly as ``p``).
+When the model carries the swashplate loop as a first-order lag (the input is then the
+set-point, which reaches x3 only through the lag), eq. 29 gives Φ = 0; Φ is then the static
+equivalent 1/K_fb passed in by the caller, and ṽ still enters through B̄ — the actuator that
+actually applies μ — so that prediction and applied move agree.
 Constraints on the applied move: magnitude α_sL ≤ u(k−1) + Σ_{i≤j} w_i ≤ α_sU (eq. 34,
 37) and increment ᾱ_sL ≤ w_j ≤ ᾱ_sU (eq. 35, 38). The −Φd̂ term enters the first move only
 (future disturbance increments are predicted to be zero); eq. 38 as typeset adds it to every
@@ -101,7 +105,7 @@ class MpcSpec:
 class CondensedMpc:
     """The QP data of eq. 25 for one configuration, plus per-step g and bound updates."""
 
-    def __init__(self, model: LinearModel, spec: MpcSpec) -> None:
+    def __init__(self, model: LinearModel, spec: MpcSpec, phi: float | None = None) -> None:
         n = spec.horizon
         if n < 1:
             raise ValueError("horizon must be at least 1")
@@ -112,11 +116,15 @@ class CondensedMpc:
         self.spec = spec
         self.n = n
         self.nx = nx
-        self.phi = float(np.linalg.solve(b.T @ b, b.T @ d)[0, 0])  # Φ of eq. 36
+        if phi is None:
+            phi = float(np.linalg.solve(b.T @ b, b.T @ d)[0, 0])  # Φ of eq. 29/36
+        if not (math.isfinite(phi) and phi > 0.0):
+            raise ValueError("Φ must be positive (the input must be able to cancel d)")
+        self.phi = phi
         q = np.diag([spec.q_angle, spec.q_rate])
         qbar = c.T @ q @ c
         rn = np.diag([spec.r, spec.p])  # R_n of eq. 41
-        self.terminal = terminal_weight(a, np.hstack([b, d / self.phi]), qbar, rn)
+        self.terminal = terminal_weight(a, np.hstack([b, b]), qbar, rn)
         # Prediction matrices of eq. 25.
         apow = [np.eye(nx)]
         for _ in range(n):
@@ -124,7 +132,7 @@ class CondensedMpc:
         a_m = np.vstack(apow[1:])
         b_m = np.zeros((n * nx, n))
         d_m = np.zeros((n * nx, n))
-        d = d / self.phi  # ṽ = Φ·v̄
+        d = b  # ṽ = Φ·v̄ acts like the input (D̄/Φ = B̄ for eq. 17)
         for i in range(n):
             for j in range(i + 1):
                 b_m[i * nx : (i + 1) * nx, j] = (apow[i - j] @ b)[:, 0]

@@ -60,16 +60,22 @@ def test_refuses_unstable_gains():
         make_eso(theta=1000.0)  # Euler step unstable at Ts = 5 ms
 
 
-def simulate_plant(eso, d_of_t, u_of_t, seconds, x0=(0.1, 0.0, 0.0), sub=50):
+def simulate_plant(eso, d_of_t, u_of_t, seconds, x0=(0.1, 0.0, 0.0), sub=50, split=False):
     """Integrate ẋ3 = −a3x3 − a2x2 + b·u + d(t) finely (RK-free small Euler substeps)."""
     x = np.array(x0, dtype=float)
     h = TS / sub
     n = round(seconds / TS)
     err_d, err_x2 = np.empty(n), np.empty(n)
+    u_prev = u_of_t(0.0)
     for k in range(n):
         t = k * TS
         u = u_of_t(t)
-        eso.update(x[0], u)
+        if split:  # the law's order: predict over the last period, then correct
+            eso.predict(u_prev)
+            eso.correct(x[0])
+            u_prev = u
+        else:
+            eso.update(x[0], u)
         for i in range(sub):
             ti = t + i * h
             dx3 = -A3 * x[2] - A2 * x[1] + B * u + d_of_t(ti)
@@ -84,9 +90,10 @@ def u_profile(t):
     return 0.05 * math.sin(3.0 * t) if t < 0.5 else 0.05 * math.sin(1.5)
 
 
+@pytest.mark.parametrize("disc", ["euler", "zoh"])
 @pytest.mark.parametrize("gamma", [0.95, 1.0])
-def test_converges_to_constant_disturbance(gamma):
-    eso = make_eso(gamma=gamma)
+def test_converges_to_constant_disturbance(gamma, disc):
+    eso = make_eso(gamma=gamma, discretisation=disc)
     eso.reset(0.1, 0.0)
     d0 = 150.0  # rad/s³, ≈ 2.5° of swashplate equivalent
     err_d, err_x2 = simulate_plant(eso, lambda t: d0, u_profile, 6.0)
@@ -107,3 +114,14 @@ def test_tracks_ramp_disturbance_with_the_predicted_lag():
     tail = err_d[-100:]
     assert abs(predicted) < 0.05 * slope * 4.0  # small compared with the disturbance itself
     assert np.max(np.abs(tail - predicted)) < 0.05 * abs(predicted) + 0.5
+
+
+@pytest.mark.parametrize("disc", ["euler", "zoh"])
+def test_predict_correct_order_converges_too(disc):
+    eso = make_eso(gamma=0.95, discretisation=disc)
+    eso.reset(0.1, 0.0)
+    d0 = -120.0
+    # predict with the input of the period just ended (held), correct with y(k)
+    err_d, err_x2 = simulate_plant(eso, lambda t: d0, u_profile, 6.0, split=True)
+    assert np.max(np.abs(err_d[-200:])) < 0.01 * abs(d0)
+    assert np.max(np.abs(err_x2[-200:])) < 1e-3

@@ -37,7 +37,7 @@ def nominal_loop(law, cfg, command_deg, seconds, d_of_t=lambda t: 0.0, x0=0.0):
         sp = law.step(math.radians(command_deg(t)), x[0], sw)
         sps.append(sp)
         for i in range(50):
-            sw += (sp - sw) * 0.1
+            sw += (sp - sw) * 1e-4 / 0.010  # swashplate loop ≈ first-order lag, 10 ms
             # rocker kinematics y = R·sin α: the same flow turns the fin 1/cos α faster
             dx3 = -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0]) + d_of_t(t + i * 1e-4)
             x = x + 1e-4 * np.array([x[1], x[2], dx3])

@@ -74,3 +74,13 @@ def test_incremental_form_reproduces_the_absolute_model():
         pred = inc.a @ xb + inc.b[:, 0] * (u[k] - u[k - 1]) + inc.d[:, 0] * (dist[k] - dist[k - 1])
         np.testing.assert_allclose(pred, xb1, atol=1e-12)
         np.testing.assert_allclose(inc.c @ xb, y[k], atol=1e-12)
+
+
+def test_swashplate_lag_extension():
+    e = eq17_coefficients(P)
+    m = continuous_model(e, swash_tau_s=0.01)
+    assert m.a.shape == (4, 4)
+    # steady state: α_s = α_sr, and the fin rate per set-point equals eq. 17's rate gain
+    x = np.linalg.solve(m.a[1:, 1:], -m.b[1:, 0])
+    assert x[2] == pytest.approx(1.0)
+    assert x[0] == pytest.approx(e.rate_gain)

@@ -155,3 +155,17 @@ def test_fallback_taken_and_counted_on_forced_failure(mode):
     mpc.update(np.zeros(nx), np.zeros(n * nx), 0.0, 0.0)
     assert sv.solve() and sv.skipped
     assert sv.failures_in_row == 0 and sv.fallbacks == 3
+
+
+def test_lagged_model_terminal_weight_and_closed_form():
+    """With the swashplate lag in the model (x̄ ∈ R⁶, u = set-point) the same machinery holds."""
+    _e, model = fin_model(P, TS, "zoh", swash_tau_s=0.010)
+    spec = MpcSpec(12, 1e4, 3e2, 30.0, 30.0, -UMAX, UMAX, -DU, DU)
+    mpc = CondensedMpc(model, spec, phi=1.0 / _e.b)
+    assert mpc.nx == 6 and mpc.terminal.controllable_dim == 5
+    assert mpc.terminal.closed_loop_radius < 1.0
+    rng = np.random.default_rng(5)
+    mpc.update(rng.normal(scale=1e-5, size=6), rng.normal(scale=1e-5, size=72), 0.0, 0.0)
+    sv = MpcSolver(mpc, make_backend("daqp", mpc.H, mpc.L, mpc.g, mpc.lb, mpc.ub, QpSettings()))
+    assert sv.solve() and sv.skipped
+    np.testing.assert_allclose(sv.eta, -np.linalg.solve(mpc.H, mpc.g), rtol=1e-9, atol=1e-14)

@@ -34,7 +34,7 @@ def closed_loop(backend: str, steps: int = 160):
             diffs.append(np.max(np.abs(sv.eta - ref.x)))
             solved += 1
         for _ in range(50):
-            sw += (sp - sw) * 0.1
+            sw += (sp - sw) * 1e-4 / 0.010  # swashplate loop ≈ first-order lag, 10 ms
             x = x + 1e-4 * np.array([x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw])
     return np.array(diffs), solved
 

@@ -23,6 +23,14 @@ from typing import Any
 import can
 
 DEG = math.pi / 180.0
+#: supervision relaxed so that scheduler stalls of a shared machine do not latch FAULT or park
+#: the fin (either would stop the fin loop whose timing is measured); printed with the results
+BENCH_LIMITS = (
+    "supervision.sensor_timeout_cycles=50",
+    "supervision.overrun_trip_streak=10000",
+    "supervision.bus_trip_s=10",
+    "modes.ccu_timeout_s=10",
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,6 +40,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
         help="service configuration override (e.g. realtime.sched_fifo_priority=80)",
+    )  # fmt: skip
+    p.add_argument(
+        "--baseline", action="store_true",
+        help="first run an empty loop (same clock, no work): the machine's own lateness",
+    )  # fmt: skip
+    p.add_argument(
+        "--production-limits", action="store_true",
+        help="keep production supervision (a stall of the machine then latches FAULT and "
+        "the fin loop stops running, so its timing is no longer measured)",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -101,8 +118,44 @@ class LockstepClock:
         self.inner.sleep_until(deadline_ns)
 
 
+def empty_loop_lateness(rate_hz: int, ticks: int, spin_us: int) -> dict[str, Any]:
+    """Lateness of the same sleep-then-spin clock with no work at all (the environment)."""
+    from fincontroller.runtime.loop import RealClock, percentiles_us
+
+    clock = RealClock(spin_ns=spin_us * 1000)
+    period = round(1e9 / rate_hz)
+    late: list[int] = []
+    missed = 0
+    deadline = clock.monotonic_ns() + period
+    for _ in range(ticks):
+        clock.sleep_until(deadline)
+        late.append(clock.monotonic_ns() - deadline)
+        deadline += period
+        now = clock.monotonic_ns()
+        if now > deadline:
+            skip = (now - deadline) // period + 1
+            missed += skip
+            deadline += skip * period
+    return {"lateness_us": percentiles_us(late), "missed_ticks": missed}
+
+
+def _steal_ticks() -> int | None:
+    """Cumulative steal time of all CPUs (USER_HZ ticks) from /proc/stat, if available."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+        return int(fields[8])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_bench(
-    rate_hz: int, seconds: float, controller: str | None, overrides: list[str]
+    rate_hz: int,
+    seconds: float,
+    controller: str | None,
+    overrides: list[str],
+    baseline: bool = False,
+    production_limits: bool = False,
 ) -> dict[str, Any]:
     from fincontroller.can.bus import ManagedBus
     from fincontroller.can.codec import LOOP_INPUTS, Codec
@@ -112,6 +165,7 @@ def run_bench(
     from fincontroller.service_config import bus_config, controller_config, service_config_from
 
     ticks = max(1, round(rate_hz * seconds))
+    overrides = [*(() if production_limits else BENCH_LIMITS), *overrides]
     channel = f"bench-loop-{os.getpid()}"
     tree = {
         "can": {"interface": "virtual", "channel": channel},
@@ -133,15 +187,21 @@ def run_bench(
     if frozen is not None:
         rt.append(frozen.as_dict())
     modes_seen: set[str] = set()
+    trips: list[dict[str, Any]] = []
 
-    def watch(_e: str, f: dict[str, Any]) -> None:
+    def watch(event: str, f: dict[str, Any]) -> None:
         if "mode" in f:
             modes_seen.add(str(f["mode"]))
+        if event == "fault_trip":
+            trips.append({"tripped": f["tripped"], "from": f["from"]})
 
+    base = empty_loop_lateness(rate_hz, ticks, cfg.loop.spin_us) if baseline else None
+    load0, steal0 = os.getloadavg(), _steal_ticks()
     wall0 = time.perf_counter()
     loop.start()
     loop.run(max_ticks=ticks)
     wall = time.perf_counter() - wall0
+    load1, steal1 = os.getloadavg(), _steal_ticks()
     loop.log.drain(watch)
     status = loop.status()
     node.close()
@@ -163,13 +223,25 @@ def run_bench(
         "modes_seen": sorted(modes_seen),
         "faults": status["faults"],
         "fault_counts": status["fault_counts"],
+        "trips": trips,
+        "supervision_overrides": [] if production_limits else list(BENCH_LIMITS),
+        "baseline_empty_loop": base,
+        "loadavg_1min": [round(load0[0], 2), round(load1[0], 2)],
+        "steal_s": None if steal0 is None or steal1 is None else (steal1 - steal0) / 100.0,
         "realtime": rt,
         "python": sys.version.split()[0],
     }
 
 
 def main(args: argparse.Namespace) -> int:
-    out = run_bench(args.rate_hz, args.seconds, args.controller, args.overrides)
+    out = run_bench(
+        args.rate_hz,
+        args.seconds,
+        args.controller,
+        args.overrides,
+        args.baseline,
+        args.production_limits,
+    )
     if args.json:
         print(json.dumps(out))
         return 0
@@ -185,4 +257,10 @@ def main(args: argparse.Namespace) -> int:
         f"({out['fin_steps']} steps, {out['fin_deadline_misses']} past their deadline)"
     )
     print(f"faults {out['faults'] or 'none'}  counts {out['fault_counts']}")
+    if out["baseline_empty_loop"]:
+        b = out["baseline_empty_loop"]["lateness_us"]
+        print(f"empty loop (machine) lateness us  p50 {b['p50']}  p99 {b['p99']}  max {b['max']}")
+    print(f"load average {out['loadavg_1min']}  steal {out['steal_s']} s")
+    if out["supervision_overrides"]:
+        print(f"bench supervision overrides: {' '.join(out['supervision_overrides'])}")
     return 0

@@ -163,3 +163,18 @@ def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None
     assert valves and valves[-1]["ValveEnable"] == 0 and valves[-1]["ValveCurrent"] == 0.0
     beats = [s for n, s in tail if n == "ControllerHeartbeat"]
     assert beats and beats[-1]["NodeState"] == 4  # STOPPING
+
+
+def test_unusable_socket_path_exits_1_with_a_logged_reason(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path)
+    bad = f"service.socket={tmp_path / 'missing-dir' / 'ctl.sock'}"
+    r = subprocess.run(
+        [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg), "--set", bad],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    assert r.returncode == 1
+    (line,) = [ln for ln in json_lines(r.stdout) if ln["event"] == "startup_failed"]
+    assert line["stage"] == "socket" and "missing-dir" in line["socket"]

@@ -1,0 +1,81 @@
+"""sd_notify over a datagram socket, and the real-time settings' reporting."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import socket
+import threading
+from pathlib import Path
+
+from fincontroller.runtime.rt import apply_thread_settings, freeze_gc
+from fincontroller.runtime.sdnotify import Notifier
+from fincontroller.service_config import RealtimeSection
+
+
+def test_notifier_sends_datagrams(tmp_path: Path) -> None:
+    path = str(tmp_path / "n.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(path)
+    srv.settimeout(2)
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
+    assert n.enabled and n.watchdog_interval_s == 1.0
+    assert n.ready("mode=INIT")
+    assert srv.recv(1024) == b"READY=1\nSTATUS=mode=INIT\n"
+    assert n.status("a\nb  c")
+    assert srv.recv(1024) == b"STATUS=a b c\n"
+    assert n.watchdog()
+    assert srv.recv(1024) == b"WATCHDOG=1\n"
+    assert n.stopping()
+    assert srv.recv(1024) == b"STOPPING=1\n"
+    srv.close()
+    assert not n.status("gone")  # receiver gone: counted, not raised
+    assert n.failures == 1 and n.last_error
+    n.close()
+
+
+def test_abstract_namespace_and_absent_socket() -> None:
+    name = f"fincontroller-test-{os.getpid()}"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind("\0" + name)
+    srv.settimeout(2)
+    n = Notifier({"NOTIFY_SOCKET": "@" + name})
+    assert n.ready()
+    assert srv.recv(64) == b"READY=1\n"
+    srv.close()
+    off = Notifier({})
+    assert not off.enabled and not off.ready() and off.watchdog_interval_s is None
+
+
+def test_watchdog_for_another_pid_is_ignored() -> None:
+    n = Notifier({"WATCHDOG_USEC": "500000", "WATCHDOG_PID": str(os.getpid() + 1)})
+    assert n.watchdog_interval_s is None
+    assert Notifier({"WATCHDOG_USEC": "x"}).watchdog_interval_s is None
+
+
+def _in_thread(cfg: RealtimeSection) -> list:
+    out: list = []
+    t = threading.Thread(target=lambda: out.extend(apply_thread_settings(cfg)))
+    t.start()
+    t.join()
+    return out
+
+
+def test_each_setting_is_reported_applied_or_why_not() -> None:
+    assert _in_thread(RealtimeSection(gc_freeze=False)) == []
+    (bad,) = _in_thread(RealtimeSection(cpu_affinity=[4095], gc_freeze=False))
+    assert bad.setting == "cpu_affinity" and not bad.applied and "EINVAL" in bad.detail
+    (fifo,) = _in_thread(RealtimeSection(sched_fifo_priority=10, gc_freeze=False))
+    assert fifo.setting == "sched_fifo_priority"
+    assert fifo.applied or "EPERM" in fifo.detail  # root, or unprivileged without RLIMIT_RTPRIO
+    (lock,) = _in_thread(RealtimeSection(mlockall=True, gc_freeze=False))
+    assert lock.setting == "mlockall" and (lock.applied or lock.detail)
+    if lock.applied:
+        ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).munlockall()
+    assert freeze_gc(RealtimeSection(gc_freeze=False)) is None
+    r = freeze_gc(RealtimeSection(gc_freeze=True))
+    assert r is not None and r.applied and "frozen" in r.detail
+    import gc
+
+    gc.unfreeze()

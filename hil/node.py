@@ -15,6 +15,7 @@ describes. On SIGTERM/SIGINT it stops and, with ``node.trace`` set, writes the g
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import sys
@@ -48,6 +49,9 @@ class NodeSection:
     speed_from_ccu: bool = True
     duration_s: float | None = bounded(None, min=0.0, doc="stop by itself after this long")
     trace: str | None = bounded(None, doc="write the ground truth here (.npz) at exit")
+    fault_file: str | None = bounded(
+        None, doc="on SIGUSR1 the node reads fault specs (JSON list) from here, times from now"
+    )
     oil_temperature_c: float = bounded(45.0, min=-40.0, max=150.0)
     oil_level_pct: float = bounded(80.0, min=0.0, max=100.0)
     seed: int = 0
@@ -138,6 +142,7 @@ class PlantNode:
         self._flood_credit = 0.0
         self._garbage_credit = 0.0
         self._trace: list[tuple[float, ...]] = []
+        self.reload_faults = False
 
     # -- receive
     def _receive(self) -> None:
@@ -267,8 +272,29 @@ class PlantNode:
                 self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
 
     # -- loop
+    def load_fault_file(self) -> None:
+        """Replace the injected faults by the specs in ``node.fault_file``, timed from now."""
+        self.reload_faults = False
+        path = self.cfg.node.fault_file
+        if not path:
+            return
+        try:
+            specs = [parse_fault(s) for s in json.loads(Path(path).read_text())]
+        except (OSError, ValueError) as exc:
+            print(f"fin-hil plant: fault file {path}: {exc}", file=sys.stderr, flush=True)
+            return
+        now = self.t_s
+        self.faults = ActiveFaults(
+            [FaultSpec(f.name, f.value, f.at_s + now, f.duration_s) for f in specs]
+        )
+        print(
+            f"fin-hil plant: faults now {[f.name for f in specs]} at t={now:.3f}", file=sys.stderr
+        )
+
     def tick(self, ticks: int) -> None:
         """Advance ``ticks`` whole milliseconds and talk once (the newest samples)."""
+        if self.reload_faults:
+            self.load_fault_file()
         f = self.faults.update(self.t_s)
         if "pause" in f:
             self.t_s += ticks * TICK_S
@@ -340,6 +366,7 @@ def main(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGUSR1, lambda *_: setattr(node, "reload_faults", True))
     print(
         f"fin-hil plant: {cfg.can.interface}:{cfg.can.channel}, {len(cfg.faults)} fault(s)",
         file=sys.stderr, flush=True,

@@ -34,7 +34,8 @@ from hil.sim import scenario_metrics
 ROOT = Path(__file__).resolve().parent.parent
 DAEMON_CONFIG = ROOT / "deploy" / "hil.yaml"
 TRANSPORTS = ("serial", "socketcan")
-PLANT, DAEMON, CCU, SPARE = 0, 1, 2, 3
+PLANT, DAEMON, CCU, LOGGER, LISTENER = 0, 1, 2, 3, 4
+PORTS = 5
 
 
 def vcan_available(channel: str = "vcan0") -> bool:
@@ -77,6 +78,7 @@ class HilRig:
         self.hub: subprocess.Popen[bytes] | None = None
         self.plant: subprocess.Popen[bytes] | None = None
         self.daemon: subprocess.Popen[bytes] | None = None
+        self.logger: subprocess.Popen[bytes] | None = None
         self._logs: list[Any] = []
 
     # -- bus
@@ -88,7 +90,7 @@ class HilRig:
     def can_set(self, node: int) -> list[str]:
         return [f"can.interface={self.transport}", f"can.channel={self.channel(node)}"]
 
-    def start_bus(self, ports: int = 4, wait_s: float = 5.0) -> None:
+    def start_bus(self, ports: int = PORTS, wait_s: float = 5.0) -> None:
         """The serial hub in a process of its own, at the highest real-time priority."""
         if self.transport != "serial":
             return
@@ -195,7 +197,11 @@ class HilRig:
 
     # -- CCU
     def run_ccu(
-        self, scenario: str, lead_in_s: float = 2.0, timeout_s: float | None = None
+        self,
+        scenario: str,
+        lead_in_s: float = 2.0,
+        timeout_s: float | None = None,
+        show_progress: bool = False,
     ) -> Path:
         sc = get_scenario(scenario)
         trace = self.workdir / f"ccu-{scenario}.npz"
@@ -204,10 +210,25 @@ class HilRig:
         if self.realtime:
             argv = ["chrt", "-f", "30", *argv]
         limit = timeout_s or (sc.duration_s + lead_in_s + 30.0)
-        r = subprocess.run(argv, capture_output=True, text=True, timeout=limit)
+        r = subprocess.run(
+            argv, stdout=subprocess.PIPE, stderr=None if show_progress else subprocess.PIPE,
+            text=True, timeout=limit,
+        )  # fmt: skip
         if r.returncode != 0:
-            raise RuntimeError(f"fin-hil ccu {scenario} failed: {r.stderr[-2000:]}")
+            raise RuntimeError(f"fin-hil ccu {scenario} failed: {(r.stderr or '')[-2000:]}")
         return trace
+
+    # -- CAN log
+    def start_logger(self, path: str | os.PathLike[str]) -> None:
+        """Record the bus (python-can format chosen by the suffix: .asc, .blf, …)."""
+        argv = [sys.executable, "-m", "hil.canlog", str(path), *_sets(self.can_set(LOGGER))]
+        self.logger = self._spawn("canlog", argv, fifo=20)
+
+    def stop_logger(self) -> None:
+        if self.logger is not None:
+            self.logger.send_signal(signal.SIGINT)
+            self.logger.wait(5.0)
+            self.logger = None
 
     # -- life cycle
     def tail(self, name: str, n: int = 2000) -> str:
@@ -215,14 +236,14 @@ class HilRig:
         return p.read_text(errors="replace")[-n:] if p.exists() else ""
 
     def close(self) -> None:
-        for proc in (self.daemon, self.plant, self.hub):
+        for proc in (self.daemon, self.plant, self.logger, self.hub):
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 try:
                     proc.wait(5.0)
                 except subprocess.TimeoutExpired:
                     proc.kill()
-        self.daemon = self.plant = self.hub = None
+        self.daemon = self.plant = self.logger = self.hub = None
         for log in self._logs:
             log.close()
         self._logs.clear()

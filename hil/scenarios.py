@@ -115,9 +115,9 @@ SCENARIOS: dict[str, Scenario] = {
             "step-m43-43",
             "step",
             3.1,
-            18.0,
+            0.0,
             -43.0,
-            "step −43 → +43° at 18 kn (the zero-speed flap as a step, Table 2)",
+            "step −43 → +43° at zero speed (the zero-speed flap as a step, Table 2)",
             steps=(Step(0.1, -43.0, 43.0),),
         ),
         Scenario(

@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("proxqp", "daqp"), default="proxqp")
     p.add_argument("--steps", type=int, default=2000, help="fin-loop steps to time")
     p.add_argument("--source", choices=("hil", "nominal"), default="hil")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="controller config override (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -65,7 +67,7 @@ def _pct(a: np.ndarray, q: float) -> float:
 
 
 def main(args: argparse.Namespace) -> int:
-    overrides = [f"mpc.horizon={args.horizon}", f"mpc.solver.backend={args.backend}"]
+    overrides = [f"mpc.horizon={args.horizon}", f"mpc.solver.backend={args.backend}", *args.set]
     cfg = load_controller_config(overrides=overrides)
     if args.source == "hil":
         cmd, fin, swm = _record_hil(overrides)

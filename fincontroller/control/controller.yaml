@@ -43,8 +43,8 @@ mpc:
   horizon: 20                       # N_p (×5 ms = 100 ms)
   q_angle: 1.0e4                    # Q on the angle error [1/rad²]
   q_rate: 1.0e2                     # Q on the rate error [s²/rad²]
-  r: 100.0                          # R on the swashplate increment [1/rad²]
-  p: 100.0                          # P on the swashplate-equivalent disturbance increment Φ·v̄
+  r: 1000.0                         # R on the swashplate increment [1/rad²]
+  p: 1000.0                         # P on the swashplate-equivalent disturbance increment Φ·v̄
   swash_rate_deg_s: 750.0           # increment limit ᾱ_s = 750°/s × Ts (full stroke ≈ 80 ms)
   swash_lead_ts: 0.0                # set-point lead τ/Ts on the swashplate loop lag (0 = off)
   td:

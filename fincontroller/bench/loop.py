@@ -217,6 +217,7 @@ def run_bench(
         "missed_ticks": loop.missed_ticks,
         "fin_step_us": percentiles_us(loop.fin_step.values()),
         "fin_steps": loop.fin_step.count,
+        "tick_work_us": percentiles_us(loop.tick_work.values()),
         "fin_deadline_misses": loop.fin_deadline_misses,
         "plant_node_step_us": plant_step,
         "final_mode": status["mode"],
@@ -252,6 +253,8 @@ def main(args: argparse.Namespace) -> int:
     )
     print(f"lateness us  p50 {lat['p50']}  p99 {lat['p99']}  max {lat['max']}")
     print(f"overruns {out['overruns']}  missed ticks {out['missed_ticks']}")
+    w = out["tick_work_us"]
+    print(f"tick work us (start to end)  p50 {w['p50']}  p99 {w['p99']}  max {w['max']}")
     print(
         f"fin step us  p50 {fin['p50']}  p99 {fin['p99']}  max {fin['max']}  "
         f"({out['fin_steps']} steps, {out['fin_deadline_misses']} past their deadline)"

@@ -258,6 +258,7 @@ class ControlLoop:
         self.requests: collections.deque[Request] = collections.deque()
         self.lateness = Ring(cfg.loop.history_ticks)
         self.fin_step = Ring(cfg.loop.history_ticks)
+        self.tick_work = Ring(cfg.loop.history_ticks)  # start to end of each tick
         self._decoder = codec.decoder(LOOP_INPUTS)
         self._ids = {name: codec.frame_id(name) for name in LOOP_INPUTS}
         self._counters = CounterMonitor()
@@ -373,6 +374,7 @@ class ControlLoop:
             self.lateness_max_ns = late
         self.step(start, deadline)
         end = clock.monotonic_ns()
+        self.tick_work.add(end - start)
         deadline += period
         if end > deadline:
             self.overruns += 1
@@ -852,6 +854,7 @@ class ControlLoop:
                 "overruns": s["overruns"],
                 "missed_ticks": s["missed_ticks"],
                 "fin_step_p99_us": fin_p["p99"],
+                "tick_work_p99_us": percentiles_us(self.tick_work.last(STATUS_WINDOW))["p99"],
                 "fin_deadline_misses": s["fin_deadline_misses"],
                 "window_ticks": len(lat),
             },

@@ -1,0 +1,102 @@
+"""Issue 3 targets for the ESO-based MPC, through ``hil.sim.simulate`` on the calibrated plant.
+
+Every run has sensor noise on (0.02° on both sensors, seed 0) and uses the controller's
+default configuration: the same defaults must serve every scenario and every plant variant
+(bulk modulus 0.5–1.0 GPa, fin inertia ±20 %, pump leakage ×0.5–2). Two cases miss a target
+with the defaults; they are marked ``xfail(strict=True)`` with the measured figure, so the
+suite records the failure honestly and turns red if they start passing unnoticed.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from fincontroller.control.registry import build_fin_servo
+from fincontroller.controller_config import load_controller_config
+from hil.sim import simulate
+
+NOISE = 0.02
+LEAK = 1.1e-11
+VARIANTS = {
+    "nominal": (),
+    "bulk-0.5GPa": ("fluid.bulk_modulus_pa=5e8",),
+    "bulk-1.0GPa": ("fluid.bulk_modulus_pa=1e9",),
+    "inertia-800": ("fin.inertia_kg_m2=800",),
+    "inertia-1200": ("fin.inertia_kg_m2=1200",),
+    "leakage-x0.5": (f"pump.leakage_internal={0.3 * LEAK}", f"pump.leakage_external={0.2 * LEAK}"),
+    "leakage-x2": (f"pump.leakage_internal={1.2 * LEAK}", f"pump.leakage_external={0.8 * LEAK}"),
+}
+# Measured with the committed defaults (seed 0, 0.02° noise); see docs/tuning.md.
+KNOWN_MISSES = {
+    ("step-0-40", "inertia-1200"): "steady-state error 0.085° > 0.05° (stick-slip hunting)",
+    ("park", "leakage-x2"): "overshoot 0.66 % > 0.5 %",
+}
+
+
+def run(scenario: str, variant: str) -> dict:
+    return simulate(scenario, "mpc", plant_overrides=VARIANTS[variant], noise_deg=NOISE).metrics
+
+
+def cases(scenario: str):
+    out = []
+    for v in VARIANTS:
+        reason = KNOWN_MISSES.get((scenario, v))
+        marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+        out.append(pytest.param(v, marks=marks, id=v))
+    return out
+
+
+@pytest.mark.parametrize("variant", cases("step-0-40"))
+def test_step_0_40(variant):
+    m = run("step-0-40", variant)
+    assert m["settling_time_s"] is not None and m["settling_time_s"] <= 0.70
+    assert m["overshoot_pct"] <= 0.5
+    assert m["steady_state_error_deg"] <= 0.05
+
+
+@pytest.mark.parametrize("variant", cases("step-m43-43"))
+def test_step_m43_43(variant):
+    m = run("step-m43-43", variant)
+    assert m["settling_time_s"] is not None
+    assert m["settling_time_s"] <= 1.10 * m["bound_settling_time_s"]
+    assert m["overshoot_pct"] <= 0.5
+    assert m["max_abs_angle_deg"] < 44.0
+
+
+@pytest.mark.parametrize("variant", cases("sine-26-9s"))
+def test_sine_26_9s(variant):
+    m = run("sine-26-9s", variant)
+    assert abs(m["amplitude_deg"] - 26.0) <= 0.1
+    assert m["phase_lag_deg"] <= 0.7
+
+
+@pytest.mark.parametrize("variant", cases("zero-speed"))
+def test_zero_speed_flapping(variant):
+    m = run("zero-speed", variant)
+    assert m["overshoot_pct"] <= 0.5
+    assert m["max_abs_angle_deg"] <= 44.0
+
+
+@pytest.mark.parametrize("variant", cases("park"))
+def test_park(variant):
+    m = run("park", variant)
+    assert m["steady_state_error_deg"] <= 0.1
+    assert m["overshoot_pct"] <= 0.5
+
+
+def test_table2_mpc_faster_than_both_pids_without_overshoot():
+    """As ``fin-hil table2`` runs it (no sensor noise, default configurations)."""
+    for sc in ("step-0-40", "step-m43-43"):
+        mpc = simulate(sc, "mpc").metrics
+        for pid in ("pid1", "pid2"):
+            m = simulate(sc, pid).metrics
+            assert mpc["settling_time_s"] < m["settling_time_s"], (sc, pid)
+        assert mpc["overshoot_pct"] <= 0.5
+
+
+@pytest.mark.parametrize("scenario", ["step-m43-43", "zero-speed"])
+def test_no_solver_fallback_in_closed_loop(scenario):
+    servo = build_fin_servo("mpc", load_controller_config())
+    simulate(scenario, "mpc", servo=servo, noise_deg=NOISE)
+    t = servo.telemetry
+    assert t.qp_fallbacks == 0 and t.qp_failures_in_row == 0

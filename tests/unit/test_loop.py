@@ -97,6 +97,13 @@ def test_sensor_timeout_within_three_cycles(rig: Rig, flag: str, name: str) -> N
     n = trip_and_check(rig, name, 10)
     # the last frame arrived in the tick before the first silent one: cycle = 1 ms = 1 tick
     assert n <= 3
+    r = rig.request("reset")
+    assert not r.accepted and name in r.reason  # still silent
+    setattr(rig.script, flag, True)
+    rig.tick(2)
+    r = rig.request("reset")
+    assert r.accepted, r.reason
+    assert rig.mode is Mode.STANDBY and rig.status()["faults"] == []
 
 
 @pytest.mark.parametrize(
@@ -120,6 +127,9 @@ def test_e2e_failures(rig: Rig, frame: str, name: str, how: str) -> None:
     # three in a row: trip
     getattr(rig.script, "corrupt_crc" if how == "crc" else "repeat_counter")[frame] = 3
     trip_and_check(rig, name, 10)
+    rig.tick(3)  # good frames again: the cause is gone
+    assert rig.request("reset").accepted
+    assert rig.mode is Mode.STANDBY
 
 
 def test_fin_out_of_range_implausible_rate(rig: Rig) -> None:

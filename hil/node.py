@@ -128,6 +128,7 @@ class PlantNode:
         self.swash_meas = 0.0
         self.faults = ActiveFaults(cfg.faults)
         self.valve_a = 0.0
+        self.valve_enabled = False
         self.last_valve_s = -math.inf
         self.ticks = 0
         self.t_s = 0.0
@@ -158,8 +159,8 @@ class PlantNode:
                 continue
             name, sig = decoded
             if name == "ValveCommand":
-                enabled = sig["ValveEnable"] >= 0.5
-                self.valve_a = sig["ValveCurrent"] * 1e-3 if enabled else 0.0
+                self.valve_enabled = sig["ValveEnable"] >= 0.5
+                self.valve_a = sig["ValveCurrent"] * 1e-3 if self.valve_enabled else 0.0
                 self.last_valve_s = self.t_s
                 self.counts["valve_commands"] += 1
                 self._valve_timed_out = False
@@ -185,8 +186,9 @@ class PlantNode:
                 self.counts["valve_timeouts"] += 1
                 self._valve_timed_out = True
             self.valve_a = 0.0
+            self.valve_enabled = False  # the driver's own watchdog de-energises the valve
         for _ in range(ticks):
-            self.plant.advance(self.valve_a, TICK_S)
+            self.plant.advance(self.valve_a, TICK_S, self.valve_enabled)
             self.fin_meas = self.fin_sensor.sample(self.plant.fin_angle_rad)
             self.swash_meas = self.swash_sensor.sample(self.plant.swash_angle_rad)
             st = self.plant.state

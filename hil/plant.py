@@ -6,6 +6,9 @@ controller's PD outside this model. Sub-models, in the order of the power flow:
 * servo valve, 2nd order (eq. 6): spool x_v (normalised, ±1) follows i/i_rated;
 * swashplate cylinder (eq. 1–3): Q_sL = K_sq x_v − K_sc p_sL, compressibility and leakage
   of eq. 2, piston mass and damping of eq. 3; α_s = atan(y_s/R_s) (eq. 5), stops at ±α_max;
+  with the valve driver *disabled* the pump's neutral function vents the servo piston and
+  its centring springs swivel the swashplate back to zero (``failsafe_return_s``) — the
+  fail-safe state of a closed-circuit pump, which a merely zero current would not reach;
 * variable pump (eq. 9): Q_p = n_p K_p1 α_s, internal and external leakage (eq. 8);
 * closed circuit: two lines A/B with compressibility, replenishing check valves from the
   charge pressure, relief valves at the relief pressure venting to the other line;
@@ -78,6 +81,7 @@ class FinEhssPlant:
         self._r_s = s.lever_m
         self._m_s = s.mass_kg
         self._b_s = s.viscous_damping_ns_per_m
+        self._t_failsafe = s.failsafe_return_s
         self._v_st = s.total_volume_m3
         self._c_st = s.leakage
         self._p_ctrl = s.control_pressure_pa
@@ -187,8 +191,12 @@ class FinEhssPlant:
         return 0.5 * self._j * st.fin_rate_rad_s**2 + 0.5 * self._m_s * st.swash_vel_m_s**2 + oil
 
     # ------------------------------------------------------------------ dynamics
-    def advance(self, valve_current_a: float, duration_s: float) -> None:
-        """Integrate for ``duration_s`` (a whole number of steps) at constant valve current."""
+    def advance(self, valve_current_a: float, duration_s: float, enabled: bool = True) -> None:
+        """Integrate for ``duration_s`` (a whole number of steps) at constant valve current.
+
+        ``enabled=False`` is the de-energised valve driver: spool centred, servo piston
+        vented, the swashplate returning to zero displacement.
+        """
         n = round(duration_s / self.dt)
         if n < 1 or abs(n * self.dt - duration_s) > 1e-9:
             raise ValueError(f"duration {duration_s} s is not a whole number of {self.dt} s steps")
@@ -196,7 +204,8 @@ class FinEhssPlant:
         dt = self.dt
         # Locals for speed: this loop is the simulator's hot path.
         wn, zeta = self._wn, self._zeta
-        u_spool = valve_current_a / self._i_rated
+        u_spool = valve_current_a / self._i_rated if enabled else 0.0
+        vent = 0.0 if enabled else 1.0 / self._t_failsafe
         u_spool = 1.0 if u_spool > 1.0 else (-1.0 if u_spool < -1.0 else u_spool)
         ksq, ksc, a_s, r_s, m_s, b_s = (
             self._ksq,
@@ -243,7 +252,11 @@ class FinEhssPlant:
             elif xv < -1.0:
                 xv, xvd = -1.0, max(xvd, 0.0)
             # Swashplate cylinder (eq. 1-3), stops at ±α_max.
-            vs += dt * (a_s * ps - b_s * vs) / m_s
+            if vent:  # driver disabled: vented piston, springs return the swashplate
+                ps = 0.0
+                vs = -vent * ys
+            else:
+                vs += dt * (a_s * ps - b_s * vs) / m_s
             ys += dt * vs
             if ys > y_s_max:
                 ys, vs = y_s_max, min(vs, 0.0)
@@ -252,7 +265,8 @@ class FinEhssPlant:
                 ys, vs = -y_s_max, max(vs, 0.0)
                 swash_stop_t += dt
             q_sl = ksq * xv - ksc * ps
-            ps += dt * k_st * (q_sl - a_s * vs - c_st * ps)
+            if not vent:
+                ps += dt * k_st * (q_sl - a_s * vs - c_st * ps)
             if ps > p_ctrl:
                 ps = p_ctrl
             elif ps < -p_ctrl:

@@ -67,6 +67,7 @@ swashplate:
   valve_pressure_coefficient: {value: 3.5e-11, unit: m^3/(s*Pa), min: 0.0, max: 1.0e-9, source: "assumed: K_sc of eq. 1 (half of rated flow per supply pressure)"}
   piston_area_m2: {value: 5.77e-4, unit: m^2, min: 5.0e-5, max: 5.0e-3, source: "assumed: sized for an 80 ms full stroke (design.md: 60-100 ms)"}
   lever_m: {value: 0.06, unit: m, min: 0.01, max: 0.3, source: "assumed: R_s of eq. 5"}
+  failsafe_return_s: {value: 0.15, unit: s, min: 0.01, max: 2.0, source: "assumed: with the valve driver disabled the pump's neutral function vents the servo piston and its centring springs swivel the swashplate to zero (time constant)"}
   mass_kg: {value: 3.0, unit: kg, min: 0.1, max: 50.0, source: "assumed: m_s of eq. 3, swashplate + piston equivalent"}
   viscous_damping_ns_per_m: {value: 300.0, unit: N*s/m, min: 0.0, max: 1.0e5, source: "assumed: b_sc of eq. 3"}
   total_volume_m3: {value: 8.0e-5, unit: m^3, min: 1.0e-5, max: 1.0e-3, source: "assumed: V_st of eq. 2"}

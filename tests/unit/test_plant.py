@@ -175,3 +175,21 @@ def test_halving_the_integration_step_changes_little():
     b = simulate("step-0-40", "pid1", plant_overrides=["integration.step_s=5e-5"])
     diff = abs(a.trace["fin_rad"] - b.trace["fin_rad"]).max()
     assert math.degrees(diff) < 0.3
+
+
+def test_disabled_valve_driver_swivels_the_pump_to_zero():
+    p, plant = make(speed_kn=0.0)
+    hold_swash(plant, 10 * DEG)
+    for _ in range(1000):
+        plant.advance(0.010, 0.001, enabled=False)  # a current without the enable is ignored
+    assert abs(plant.swash_angle_rad) < 0.01 * DEG
+    moved = plant.fin_angle_rad
+    for _ in range(500):
+        plant.advance(0.0, 0.001, enabled=False)
+    assert abs(plant.fin_angle_rad - moved) < 0.01 * DEG  # no flow: the fin stays put
+    # time constant as configured: after one τ about e⁻¹ of the angle is left
+    hold_swash(plant, 10 * DEG)
+    tau = p.swashplate.failsafe_return_s
+    for _ in range(round(tau / 0.001)):
+        plant.advance(0.0, 0.001, enabled=False)
+    assert math.degrees(plant.swash_angle_rad) == pytest.approx(10 * math.exp(-1), rel=0.05)

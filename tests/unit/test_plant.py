@@ -180,7 +180,7 @@ def test_halving_the_integration_step_changes_little():
 def test_disabled_valve_driver_swivels_the_pump_to_zero():
     p, plant = make(speed_kn=0.0)
     hold_swash(plant, 10 * DEG)
-    for _ in range(1000):
+    for _ in range(1500):  # 10 time constants
         plant.advance(0.010, 0.001, enabled=False)  # a current without the enable is ignored
     assert abs(plant.swash_angle_rad) < 0.01 * DEG
     moved = plant.fin_angle_rad

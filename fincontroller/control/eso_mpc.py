@@ -66,8 +66,11 @@ class EsoMpcLaw:
         self._jerk = np.zeros(n + 1)
         self._sref = np.zeros(n + 1)
         self._sp = 0.0
-        self._xbar = np.zeros(nx)
-        self._xref = np.zeros(n * nx)
+        # x̄(k) and the stacked reference X_r live in one buffer z = [x̄; X_r], so that
+        # g = [G_x, G_r]·z is a single product.
+        self._z = np.zeros(nx + n * nx)
+        self._xbar = self._z[:nx]
+        self._xref = self._z[nx:]
         self._xr = self._xref.reshape(n, nx)
         self._u_prev = 0.0
         self._xp1 = self._xp2 = self._xp3 = 0.0
@@ -75,12 +78,19 @@ class EsoMpcLaw:
         self._u_app_prev = 0.0
         self._cmd_prev = math.nan
         self._preview_cmd = math.nan
+        self._xr_valid = False
         self.command_feedforward = command_feedforward
         self.kinematic = kinematic_compensation
         self.swash_lead = swash_lead
         self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
         self._inv_c_prev = 1.0
         self.eso_input_measured = eso_input_measured
+
+    def _swash_ref(self, j: int) -> float:
+        """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
+        e, acc = self.eq17, self._acc
+        jerk = (acc[j + 1] - acc[j]) / self.ts_s
+        return (jerk + e.a3 * acc[j] + e.a2 * self._omega[j]) / e.b
 
     def _cos_of(self, fin_angle_rad: float) -> float:
         if not self.kinematic:
@@ -96,6 +106,7 @@ class EsoMpcLaw:
         self.td.reset(x1, 0.0)
         self._cmd_prev = math.nan
         self._preview_cmd = math.nan
+        self._xr_valid = False
         self._u_app_prev = u0
         self.eso.reset(x1, u0 * self._inv_c_prev)
         self._u_prev = u0
@@ -134,7 +145,8 @@ class EsoMpcLaw:
             if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
                 rate = 0.0  # faster than the pump can follow: a set-point jump, hold it
         self._cmd_prev = cmd
-        if rate == 0.0 and cmd == self._preview_cmd:
+        shifted = rate == 0.0 and cmd == self._preview_cmd
+        if shifted:
             # Held command and the planner advanced along the last preview: the new preview is
             # the old one shifted by a step plus one more planner step (identical numbers).
             alpha[:-1] = alpha[1:]
@@ -179,39 +191,58 @@ class EsoMpcLaw:
         xb[0] = ts * xp2
         xb[1] = x2 - xp2
         xb[2] = x3 - self._xp3
-        np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
-        np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
-        np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])
         if self.lagged:
-            # α_s (rate-equivalent) is measured; its reference realises the planned jerk:
-            # α_s* = (ȧ* + a3·a* + a2·ω*)/K_fb (eq. 17 solved for the input)
+            # α_s (rate-equivalent units) is measured, the sixth incremental state
             s_now = u_app * inv_c
             xb[3] = s_now - self._sp
             xb[4] = x1 - ts * xp2
             xb[5] = xp2
             self._sp = s_now
-            e17 = self.eq17
-            jerk, sref = self._jerk, self._sref
-            np.subtract(acc[1 : n + 2], acc[0 : n + 1], out=jerk)
-            np.multiply(acc[0 : n + 1], e17.a3 * ts, out=sref)
-            jerk += sref
-            np.multiply(omega[0 : n + 1], e17.a2 * ts, out=sref)
-            jerk += sref
-            np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
-            np.subtract(sref[1 : n + 1], sref[0:n], out=xr[:, 3])
-            xr[:, 4] = alpha[0:n]
-            xr[:, 5] = omega[0:n]
         else:
             xb[3] = x1 - ts * xp2
             xb[4] = xp2
-            xr[:, 3] = alpha[0:n]
-            xr[:, 4] = omega[0:n]
+        if shifted and self._xr_valid:
+            # the preview moved by one step, so does the stacked reference: one new block
+            xr[:-1] = xr[1:]
+            last = xr[n - 1]
+            last[0] = alpha[n] - alpha[n - 1]
+            last[1] = omega[n] - omega[n - 1]
+            last[2] = acc[n] - acc[n - 1]
+            if self.lagged:
+                last[3] = self._swash_ref(n) - self._swash_ref(n - 1)
+                last[4] = alpha[n - 1]
+                last[5] = omega[n - 1]
+            else:
+                last[3] = alpha[n - 1]
+                last[4] = omega[n - 1]
+        else:
+            np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
+            np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
+            np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])
+            if self.lagged:
+                # reference swashplate realising the planned jerk (eq. 17 solved for the
+                # input): α_s* = (ȧ* + a3·a* + a2·ω*)/K_fb
+                e17 = self.eq17
+                jerk, sref = self._jerk, self._sref
+                np.subtract(acc[1 : n + 2], acc[0 : n + 1], out=jerk)
+                np.multiply(acc[0 : n + 1], e17.a3 * ts, out=sref)
+                jerk += sref
+                np.multiply(omega[0 : n + 1], e17.a2 * ts, out=sref)
+                jerk += sref
+                np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
+                np.subtract(sref[1 : n + 1], sref[0:n], out=xr[:, 3])
+                xr[:, 4] = alpha[0:n]
+                xr[:, 5] = omega[0:n]
+            else:
+                xr[:, 3] = alpha[0:n]
+                xr[:, 4] = omega[0:n]
+            self._xr_valid = True
         self._xp1, self._xp2, self._xp3 = x1, x2, x3
         dhat = d - self._d_prev
         self._d_prev = d
         # 4. QP, checked, with fallback (eq. 25, 37, 38) and the applied move (eq. 27–29, 33)
         v_prev = self._u_prev * inv_c
-        mpc.update(xb, self._xref, v_prev, dhat, inv_c)
+        mpc.update_stacked(self._z, v_prev, dhat, inv_c)
         sv.solve()
         w = mpc.first_move(sv.eta, dhat)
         if not math.isfinite(w):

@@ -146,6 +146,7 @@ class CondensedMpc:
         self.H = np.ascontiguousarray(0.5 * (h + h.T))
         self.Gx = np.ascontiguousarray(gam.T @ w @ a_m)
         self.Gr = np.ascontiguousarray(-gam.T @ w)
+        self.G = np.ascontiguousarray(np.hstack([self.Gx, self.Gr]))  # g = G·[x̄; X_r]
         self.A_M, self.B_M, self.D_M, self.W = a_m, b_m, d_m, w
         cho = scipy.linalg.cho_factor(self.H)
         self.K_unc = np.ascontiguousarray(-scipy.linalg.cho_solve(cho, np.eye(2 * n)))
@@ -179,6 +180,14 @@ class CondensedMpc:
         np.dot(self.Gx, xbar, out=self.g)
         np.dot(self.Gr, xref, out=self._tmp)
         self.g += self._tmp
+        self._bounds(u_prev, dhat, scale)
+
+    def update_stacked(self, z: np.ndarray, u_prev: float, dhat: float, scale: float = 1.0) -> None:
+        """As :meth:`update` with x̄ and X_r stacked in one vector z = [x̄; X_r]."""
+        np.dot(self.G, z, out=self.g)
+        self._bounds(u_prev, dhat, scale)
+
+    def _bounds(self, u_prev: float, dhat: float, scale: float) -> None:
         n = self.n
         s = self.spec
         shift = self.phi * dhat

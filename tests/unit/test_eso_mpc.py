@@ -82,3 +82,20 @@ def test_non_finite_inputs_never_raise_and_hold(cfg):
 def test_daqp_backend_selectable(cfg):
     law = build_eso_mpc(cfg, backend="daqp")
     assert law.solver.backend.name == "daqp"
+
+
+def test_shifted_preview_cache_equals_full_recomputation(cfg):
+    """With the command held, the law shifts last step's preview and reference instead of
+    rolling the planner again; the set-points must be the same as a full recomputation."""
+    cached, full = build_eso_mpc(cfg), build_eso_mpc(cfg)
+    rng = np.random.default_rng(7)
+    fin = np.cumsum(rng.normal(scale=2e-3, size=300))
+    sw = rng.normal(scale=0.05, size=300)
+    for law in (cached, full):
+        law.reset(0.0, 0.0)
+    for k in range(300):
+        cmd = 0.6 if k >= 10 else 0.0
+        full._preview_cmd = math.nan  # defeat the cache
+        a = cached.step(cmd, fin[k], sw[k])
+        b = full.step(cmd, fin[k], sw[k])
+        assert a == pytest.approx(b, abs=1e-12)

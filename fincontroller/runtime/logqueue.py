@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -20,7 +21,9 @@ class LogQueue:
     """Bounded event queue: ``put`` from the loop, ``drain``/``start`` on the other side."""
 
     def __init__(self, maxlen: int = 4096) -> None:
-        self._q: collections.deque[tuple[str, dict[str, Any]]] = collections.deque(maxlen=maxlen)
+        self._q: collections.deque[tuple[str, dict[str, Any], float]] = collections.deque(
+            maxlen=maxlen
+        )
         self.maxlen = maxlen
         self.put_count = 0
         self.taken = 0
@@ -28,33 +31,40 @@ class LogQueue:
         self._stop = threading.Event()
 
     def put(self, event: str, fields: dict[str, Any]) -> None:
+        """Queue an event; its wall-clock time is taken now (the line is written later)."""
         self.put_count += 1
-        self._q.append((event, fields))
+        self._q.append((event, fields, time.time()))
 
     @property
     def dropped(self) -> int:
         """Events lost because the queue was full when they were put."""
         return self.put_count - self.taken - len(self._q)
 
-    def drain(self, sink: Sink) -> int:
-        """Pass every queued event to ``sink``; returns how many."""
+    def drain(self, sink: Sink, *, stamp: bool = False) -> int:
+        """Pass every queued event to ``sink``; returns how many.
+
+        With ``stamp`` the fields get ``event_time`` (ISO 8601 UTC of the moment of ``put``),
+        since the logger's own timestamp is the time of writing.
+        """
         n = 0
         while True:
             try:
-                event, fields = self._q.popleft()
+                event, fields, t = self._q.popleft()
             except IndexError:
                 return n
             self.taken += 1
             n += 1
+            if stamp:
+                fields = {**fields, "event_time": _iso(t)}
             sink(event, fields)
 
     def start(self, sink: Sink, period_s: float = 0.05) -> None:
-        """Drain into ``sink`` every ``period_s`` on a daemon thread until :meth:`stop`."""
+        """Drain into ``sink`` (stamped) every ``period_s`` on a thread until :meth:`stop`."""
 
         def run() -> None:
             while not self._stop.wait(period_s):
-                self.drain(sink)
-            self.drain(sink)
+                self.drain(sink, stamp=True)
+            self.drain(sink, stamp=True)
 
         self._thread = threading.Thread(target=run, name="fin-log", daemon=True)
         self._thread.start()
@@ -67,3 +77,8 @@ class LogQueue:
             self._thread = None
         elif sink is not None:
             self.drain(sink)
+
+
+def _iso(t: float) -> str:
+    frac = f"{t % 1:.6f}"[1:]
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(t)) + frac + "Z"

@@ -79,3 +79,20 @@ def test_each_setting_is_reported_applied_or_why_not() -> None:
     import gc
 
     gc.unfreeze()
+
+
+def test_log_queue_bounds_counts_drops_and_stamps() -> None:
+    from fincontroller.runtime.logqueue import LogQueue
+
+    q = LogQueue(maxlen=2)
+    for name in ("a", "b", "c"):
+        q.put(name, {"n": name})
+    out: list = []
+    assert q.drain(lambda e, f: out.append((e, f)), stamp=True) == 2
+    assert [e for e, _ in out] == ["b", "c"] and q.dropped == 1
+    assert out[0][1]["n"] == "b" and out[0][1]["event_time"].endswith("Z")
+    got: list = []
+    q.start(lambda e, f: got.append(e), period_s=0.01)
+    q.put("d", {})
+    q.stop()
+    assert got == ["d"]

@@ -95,7 +95,8 @@ def test_config_error_exits_non_zero_before_touching_anything(tmp_path: Path) ->
     assert ok.returncode == 0 and "valid" in ok.stdout
 
 
-def test_sigterm_neutral_final_status_exit_0_within_1s(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_neutral_final_status_exit_0_within_1s(tmp_path: Path, signum: int) -> None:
     notify = NotifyListener(tmp_path)
     proc = start(write_config(tmp_path), notify, WATCHDOG_USEC="100000")
     try:
@@ -104,7 +105,7 @@ def test_sigterm_neutral_final_status_exit_0_within_1s(tmp_path: Path) -> None:
         assert notify.wait_for("WATCHDOG=1", 2)
         assert notify.wait_for("STATUS=mode=", 3)
         t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
         code = proc.wait(timeout=5)
         elapsed = time.monotonic() - t0
         assert notify.wait_for("STOPPING=1", 1.0)

@@ -170,7 +170,12 @@ def run_bench(
     tree = {
         "can": {"interface": "virtual", "channel": channel},
         "service": {"socket": "/nonexistent/bench.sock"},
-        "loop": {"rate_hz": rate_hz, "history_ticks": max(100, ticks)},
+        # the fin loop every 5th tick, as in production (--set loop.fin_rate_hz=… to change)
+        "loop": {
+            "rate_hz": rate_hz,
+            "fin_rate_hz": max(1, rate_hz // 5),
+            "history_ticks": max(100, ticks),
+        },
     }
     cfg = service_config_from(tree, overrides)
     ccfg = controller_config(cfg)
@@ -235,14 +240,20 @@ def run_bench(
 
 
 def main(args: argparse.Namespace) -> int:
-    out = run_bench(
-        args.rate_hz,
-        args.seconds,
-        args.controller,
-        args.overrides,
-        args.baseline,
-        args.production_limits,
-    )
+    from fincontroller.settings import ConfigError
+
+    try:
+        out = run_bench(
+            args.rate_hz,
+            args.seconds,
+            args.controller,
+            args.overrides,
+            args.baseline,
+            args.production_limits,
+        )
+    except (ConfigError, ValueError) as exc:
+        print(f"fincontroller bench loop: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(out))
         return 0

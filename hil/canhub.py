@@ -11,6 +11,9 @@ silence.
 
 Frames are python-can's serial framing: ``0xAA | timestamp u32 | dlc u8 | id u32 | data |
 0xBB``. Bytes that do not form a frame are dropped and counted.
+
+A port may have an acceptance filter (a set of IDs), as a CAN controller has in hardware and
+socketcan has in the kernel (``can_filters``): frames with other IDs are not delivered to it.
 """
 
 from __future__ import annotations
@@ -32,9 +35,12 @@ HEADER = 10  # start, timestamp (4), dlc, id (4)
 
 
 class _Port:
-    __slots__ = ("buf", "connected", "dropped_bytes", "fd", "frames_in", "link", "path")
+    __slots__ = (
+        "accept", "buf", "connected", "dropped_bytes", "fd", "filtered", "frames_in", "link",
+        "path",
+    )  # fmt: skip
 
-    def __init__(self, fd: int, path: str, link: Path) -> None:
+    def __init__(self, fd: int, path: str, link: Path, accept: frozenset[int] | None) -> None:
         self.fd = fd
         self.path = path
         self.link = link
@@ -42,6 +48,8 @@ class _Port:
         self.connected = False
         self.frames_in = 0
         self.dropped_bytes = 0
+        self.filtered = 0
+        self.accept = accept
 
 
 def split_frames(buf: bytearray) -> tuple[list[bytes], int]:
@@ -81,7 +89,12 @@ def split_frames(buf: bytearray) -> tuple[list[bytes], int]:
 class SerialCanHub:
     """The hub; :meth:`start` runs it in a daemon thread, :meth:`stop` ends it."""
 
-    def __init__(self, ports: int, link_dir: str | os.PathLike[str]) -> None:
+    def __init__(
+        self,
+        ports: int,
+        link_dir: str | os.PathLike[str],
+        filters: dict[int, frozenset[int]] | None = None,
+    ) -> None:
         if ports < 2:
             raise ValueError("a bus needs at least two ports")
         self.link_dir = Path(link_dir)
@@ -97,7 +110,7 @@ class SerialCanHub:
             with contextlib.suppress(FileNotFoundError):
                 link.unlink()
             link.symlink_to(path)
-            self.ports.append(_Port(master, path, link))
+            self.ports.append(_Port(master, path, link, (filters or {}).get(i)))
         self.frames_forwarded = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -182,18 +195,37 @@ class SerialCanHub:
                 port.frames_in += len(frames)
                 blob = b"".join(frames)
                 for other in self.ports:
-                    if other is not port and other.connected:
+                    if other is port or not other.connected:
+                        continue
+                    if other.accept is None:
                         self._write(other, blob)
+                        continue
+                    keep = [f for f in frames if int.from_bytes(f[6:10], "little") in other.accept]
+                    other.filtered += len(frames) - len(keep)
+                    if keep:
+                        self._write(other, b"".join(keep))
                 self.frames_forwarded += len(frames)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ports", type=int, default=3, help="number of nodes on the bus")
     p.add_argument("--dir", default="/tmp/fin-can", help="folder for the port symlinks")
+    p.add_argument(
+        "--filter", action="append", default=[], metavar="PORT=ID,ID…",
+        help="acceptance filter of a port, IDs in hex or decimal (e.g. 1=0x10,0x11)",
+    )  # fmt: skip
+
+
+def parse_filters(items: list[str]) -> dict[int, frozenset[int]]:
+    out: dict[int, frozenset[int]] = {}
+    for item in items:
+        port, _, ids = item.partition("=")
+        out[int(port)] = frozenset(int(x, 0) for x in ids.split(",") if x)
+    return out
 
 
 def main(args: argparse.Namespace) -> int:
-    hub = SerialCanHub(args.ports, args.dir)
+    hub = SerialCanHub(args.ports, args.dir, parse_filters(args.filter))
     print(" ".join(hub.links), flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

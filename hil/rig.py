@@ -17,6 +17,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from fincontroller.can.codec import Codec
 from hil.params import load_plant_params
 from hil.scenarios import Scenario, get_scenario
 from hil.sim import scenario_metrics
@@ -34,8 +36,14 @@ from hil.sim import scenario_metrics
 ROOT = Path(__file__).resolve().parent.parent
 DAEMON_CONFIG = ROOT / "deploy" / "hil.yaml"
 TRANSPORTS = ("serial", "socketcan")
-PLANT, DAEMON, CCU, LOGGER, LISTENER = 0, 1, 2, 3, 4
-PORTS = 5
+PLANT, DAEMON, CCU, LOGGER, LISTENER, INJECTOR = 0, 1, 2, 3, 4, 5
+PORTS = 6
+ACCEPT = {
+    PLANT: ("ValveCommand", "CcuCommand"),
+    DAEMON: ("FinAngleSensor", "SwashAngleSensor", "HpuStatus", "CcuCommand"),
+    CCU: ("ControllerStatus",),
+    LISTENER: ("ControllerStatus", "ValveCommand", "FinAngleSensor", "SwashAngleSensor"),
+}  # the logger (port 3) records everything; the injector (port 5) only sends
 
 
 def vcan_available(channel: str = "vcan0") -> bool:
@@ -73,7 +81,8 @@ class HilRig:
         self.transport = transport
         self.controller = controller
         self.daemon_set = list(daemon_set)
-        self.realtime = realtime and os.geteuid() == 0
+        # SCHED_FIFO for the rig's processes where permitted (root and chrt present)
+        self.realtime = realtime and os.geteuid() == 0 and shutil.which("chrt") is not None
         self.socket = str(self.workdir / "fin.sock")
         self.hub: subprocess.Popen[bytes] | None = None
         self.plant: subprocess.Popen[bytes] | None = None
@@ -96,6 +105,10 @@ class HilRig:
             return
         argv = [sys.executable, "-m", "hil.canhub", "--ports", str(ports),
                 "--dir", str(self.workdir / "bus")]  # fmt: skip
+        # The acceptance filters a CAN controller (or socketcan's can_filters) would apply.
+        for port, names in ACCEPT.items():
+            ids = ",".join(hex(i) for i in Codec().frame_ids(names))
+            argv += ["--filter", f"{port}={ids}"]
         self.hub = self._spawn("hub", argv, fifo=50)
         deadline = time.monotonic() + wait_s
         while not all(Path(self.channel(i)).exists() for i in range(ports)):

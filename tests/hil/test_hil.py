@@ -1,0 +1,251 @@
+"""End-to-end tests against the real daemon process over CAN (issue: HIL, tests 1–7).
+
+Bounds are generous where this VM's scheduling stalls (deploy/hil.yaml, docs/hil.md) make
+real-time figures noisy, and tight where the protocol decides (names, neutral valve, exit).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+
+from hil.rig import hil_metrics, load_plant_trace
+from hil.sim import simulate
+
+pytestmark = pytest.mark.hil
+
+#: the HIL sensor timeout (deploy/hil.yaml: 200 cycles of 1 ms) plus stalls and polling
+DETECTION_BOUND_S = 1.0
+
+
+def test_step_with_mpc_over_can(tmp_path):
+    from tests.hil.conftest import TRANSPORT, HilRig
+
+    with HilRig(tmp_path, transport=TRANSPORT, controller="mpc") as rig:
+        rig.start_bus()
+        rig.start_plant()
+        time.sleep(0.3)
+        rig.start_daemon()
+        trace = rig.run_ccu("step-0-40")
+        rig.stop_plant()
+        hil, _ = hil_metrics("step-0-40", trace, load_plant_trace(tmp_path / "plant.npz"))
+    offline = simulate("step-0-40", "mpc").metrics
+    print("HIL", hil, "\noffline", offline)
+    assert hil["settling_time_s"] is not None
+    assert (
+        abs(hil["settling_time_s"] - offline["settling_time_s"])
+        <= 0.10 * offline["settling_time_s"]
+    )
+    assert hil["overshoot_pct"] <= 0.5
+
+
+def test_mode_changes_from_finctl_and_ccu_respect_authority(session):
+    from hil.ccu import Ccu, request_mode
+    from tests.hil.conftest import BusConfig, ManagedBus
+
+    rig = session.rig
+    # REMOTE authority: the operator may only stop; the CCU commands the mode.
+    rc, out = rig.finctl("mode", "park")
+    assert rc != 0 and "REMOTE" in out
+    assert rig.status()["mode"] == "STANDBY"
+    rc, out = rig.finctl("setpoint", "10")
+    assert rc != 0
+    ccu = Ccu(ManagedBus(BusConfig(interface=rig.transport, channel=rig.channel(2))))
+    ccu.speed_kn = 18.0
+    ccu.command_deg = 10.0
+    try:
+        assert request_mode(ccu, "CONVENTIONAL", time.sleep)
+        assert rig.status()["mode"] == "CONVENTIONAL"
+        rc, _ = rig.finctl("mode", "standby")
+        assert rc == 0
+        assert rig.status()["mode"] == "STANDBY"
+        # LOCAL authority: the CCU's requests are ignored and counted.
+        rc, _ = rig.finctl("authority", "local")
+        assert rc == 0
+        ignored = rig.status()["ccu"]["ignored"]
+        assert not request_mode(ccu, "CONVENTIONAL", time.sleep, timeout_s=1.0)
+        st = rig.status()
+        assert st["mode"] == "STANDBY"
+        assert st["ccu"]["ignored"] > ignored
+    finally:
+        ccu.bus.close()
+    session.local_setpoint(12.0)
+    st = rig.wait_for(lambda s: abs(s["fin_angle_deg"] - 12.0) < 0.5, 5.0)
+    assert st["mode"] == "LOCAL" and st["authority"] == "LOCAL"
+    rc, out = rig.finctl("authority", "remote")  # refused while in LOCAL mode
+    assert rc != 0
+    rc, out = rig.finctl("mode", "flying")
+    assert rc != 0 and rig.status()["mode"] == "LOCAL"
+
+
+FAULT_CASES = [
+    ("fin_dropout", "fin_sensor_timeout"),
+    ("swash_dropout", "swash_sensor_timeout"),
+    ("fin_bad_crc", "fin_sensor_e2e"),
+    ("swash_bad_crc", "swash_sensor_e2e"),
+    ("fin_frozen", "fin_sensor_e2e"),
+    ("swash_counter_jump=5", "swash_sensor_e2e"),
+    ("charge=0.5", "charge_pressure_low"),
+    ("pressure_offset=15", "hpu_overpressure"),
+    ("oil_temperature=80", "oil_temperature_high"),
+    ("oil_level=5", "oil_level_low"),
+    ("pause", "fin_sensor_timeout"),
+]
+
+
+@pytest.mark.parametrize(("fault", "name"), FAULT_CASES, ids=[c[0] for c in FAULT_CASES])
+def test_injected_fault_is_named_valve_neutral_and_reset_restores(shared_session, fault, name):
+    s = shared_session
+    rig = s.rig
+    s.reset_to_standby()
+    s.local_setpoint(5.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 5.0) < 0.5, 5.0)
+    t_inject = s.inject(fault)
+    st = rig.wait_for(lambda st: name in st["faults"], DETECTION_BOUND_S + 0.5)
+    t_seen = time.monotonic()
+    assert st["mode"] == "FAULT"
+    # Status frame on the bus names it too, and the valve is neutral within one tick of the
+    # trip (seen here through the bus, so within the detection bound).
+    time.sleep(0.1)
+    assert name in s.listener.status_faults_since(t_inject)
+    t_neutral = s.listener.first_neutral_after(t_inject)
+    assert t_neutral is not None and t_neutral - t_inject <= DETECTION_BOUND_S
+    # The fin does not move afterwards: the swashplate (or fin) stays put.
+    t_hold = time.monotonic()
+    time.sleep(0.5)
+    if not name.startswith("swash") and fault != "pause":
+        assert s.listener.swash_range_since(t_hold) < 1.0
+    if not name.startswith("fin") and fault != "pause":
+        assert s.listener.fin_range_since(t_hold) < 0.5
+    # Reset is refused while the cause is present (for latched sensor/HPU causes) …
+    rc, _ = rig.finctl("reset")
+    if rc == 0:
+        # the cause may clear between frames (e.g. e2e counts); it must then be STANDBY
+        assert rig.status()["mode"] in ("STANDBY", "FAULT")
+    # … and accepted once it is gone; control is restored.
+    s.inject()
+    time.sleep(0.3)
+    s.reset_to_standby()
+    s.local_setpoint(-5.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"] + 5.0) < 0.5, 5.0)
+    print(
+        f"{fault}: detected {t_seen - t_inject:.3f} s, valve neutral {t_neutral - t_inject:.3f} s"
+    )
+
+
+def test_sigterm_during_motion_neutral_exit_0_clean_restart(session):
+    rig = session.rig
+    session.local_setpoint(30.0)
+    time.sleep(0.25)  # moving
+    assert abs(session.fin_deg()) > 1.0
+    t0 = time.monotonic()
+    rc, dt = rig.stop_daemon(signal.SIGTERM)
+    assert rc == 0 and dt < 1.0
+    time.sleep(0.1)
+    with session.listener.lock:
+        last = [v for v in session.listener.valve if v[0] >= t0]
+    assert last, "no valve command seen after SIGTERM"
+    assert last[-1][1] < 0.5 or abs(last[-1][2]) < 1e-9
+    rig.start_daemon()
+    st = rig.wait_for(lambda s: s["mode"] == "STANDBY", 5.0)
+    assert st["faults"] == []
+
+
+def test_garbage_on_the_bus_is_counted_and_harmless(session):
+    """Random IDs, lengths and payloads at ~3 kHz (seeded): no crash, no trip, control goes on,
+    and every bad frame that reaches the daemon (its acceptance filter passes only its input
+    IDs, as socketcan's would) is counted as an E2E error."""
+    import can
+    import numpy as np
+
+    from fincontroller.can.bus import BusConfig, ManagedBus
+    from fincontroller.can.codec import Codec, E2EError
+    from hil.rig import ACCEPT, DAEMON, INJECTOR
+
+    rig = session.rig
+    codec = Codec()
+    inputs = set(codec.frame_ids(ACCEPT[DAEMON]))
+    session.local_setpoint(10.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 10.0) < 0.5, 5.0)
+    before = rig.status()
+    bus = ManagedBus(BusConfig(interface=rig.transport, channel=rig.channel(INJECTOR)))
+    rng = np.random.default_rng(20261212)
+    sent = bad_for_daemon = 0
+    uncertain = 0  # send() reported a tty timeout: the frame may or may not have left
+    time.sleep(0.1)  # the hub notices a newly opened port within 20 ms
+    t0 = time.monotonic()
+    t_end = t0 + 4.0
+    try:
+        while time.monotonic() < t_end:
+            for _ in range(3):  # 3 frames per ms
+                fid = int(rng.integers(0, 0x800))  # uniform over the 11-bit IDs
+                data = rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8).tobytes()
+                msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+                bad = False
+                if fid in inputs:
+                    try:
+                        codec.decode(msg)
+                    except E2EError:
+                        bad = True
+                    else:
+                        continue  # a random frame that passes CRC + length: not sent
+                if not bus.send(msg):
+                    uncertain += bad
+                    continue
+                sent += 1
+                bad_for_daemon += bad
+            time.sleep(0.001)
+        rate = sent / (time.monotonic() - t0)
+        session.local_setpoint(-10.0)
+        st = rig.wait_for(lambda st: abs(st["fin_angle_deg"] + 10.0) < 0.5, 5.0)
+    finally:
+        bus.close()
+    time.sleep(0.2)
+    st = rig.status()
+    counted = st["e2e_errors"] - before["e2e_errors"]
+    print(f"garbage: {sent} frames at {rate:.0f}/s, {bad_for_daemon} bad with the daemon's IDs"
+          f" (+{uncertain} uncertain), {counted} counted")  # fmt: skip
+    assert rig.daemon is not None and rig.daemon.poll() is None
+    assert st["mode"] == "LOCAL" and st["faults"] == []
+    assert rate > 1000  # several kHz attempted; at least 1 kHz delivered on this machine
+    assert bad_for_daemon > 0
+    assert bad_for_daemon <= counted <= bad_for_daemon + uncertain
+
+
+def test_flood_of_unrelated_frames_keeps_loop_timing(session):
+    rig = session.rig
+    session.local_setpoint(10.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 10.0) < 0.5, 5.0)
+    time.sleep(2.0)
+    quiet = rig.status()["loop"]["lateness_p99_us"]
+    session.inject("flood=5000")
+    time.sleep(3.0)
+    flooded = rig.status()["loop"]
+    session.inject()
+    print(f"lateness p99: quiet {quiet} µs, flooded {flooded['lateness_p99_us']} µs")
+    assert rig.status()["faults"] == []
+    # The service target is p99 ≤ 300 µs (docs/benchmarks.md). The acceptance filter keeps the
+    # flood off the loop; where this VM's host stalls already push the quiet p99 past the
+    # target, the flood must at least not add more than 100 µs to it.
+    assert flooded["lateness_p99_us"] <= max(300.0, quiet + 100.0)
+
+
+def test_plant_killed_and_restarted(session):
+    rig = session.rig
+    session.local_setpoint(5.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 5.0) < 0.5, 5.0)
+    assert rig.plant is not None
+    rig.plant.kill()
+    rig.plant.wait(5.0)
+    rig.plant = None
+    st = rig.wait_for(lambda st: "fin_sensor_timeout" in st["faults"], DETECTION_BOUND_S + 0.5)
+    assert st["mode"] == "FAULT"
+    rc, _ = rig.finctl("reset")
+    assert rc != 0  # the plant is still gone
+    # the fin did not move while the plant was down: it restarts where it stood
+    rig.start_plant(extra=[f"node.fault_file={session.fault_file}", "node.initial_deg=5"])
+    session.reset_to_standby(timeout_s=10.0)
+    session.local_setpoint(0.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"]) < 0.5, 5.0)

@@ -112,7 +112,6 @@ class MpcConfig:
     r: float = bounded(1000.0, min=0.0, min_exclusive=True, doc="R on ū [1/rad²]")
     p: float = bounded(1000.0, min=0.0, min_exclusive=True, doc="P on Φ·v̄ [1/rad²]")
     swash_rate_deg_s: float = bounded(750.0, min=1.0, max=1e5, doc="increment limit / Ts")
-    swash_lead_ts: float = bounded(0.0, min=0.0, max=10.0, doc="set-point lead τ/Ts")
     td: TdConfig = field(default_factory=lambda: TdConfig())
     eso: EsoConfig = field(default_factory=lambda: EsoConfig())
     solver: QpConfig = field(default_factory=lambda: QpConfig())

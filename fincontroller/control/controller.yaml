@@ -46,7 +46,6 @@ mpc:
   r: 1000.0                         # R on the swashplate increment [1/rad²]
   p: 1000.0                         # P on the swashplate-equivalent disturbance increment Φ·v̄
   swash_rate_deg_s: 750.0           # increment limit ᾱ_s = 750°/s × Ts (full stroke ≈ 80 ms)
-  swash_lead_ts: 0.0                # set-point lead τ/Ts on the swashplate loop lag (0 = off)
   td:
     r0_deg_s2: 800.0                # planner acceleration bound r0
     h0_ts: 1.5                      # fhan filter step h0 = 1.5·Ts (h0 = Ts passes the target)

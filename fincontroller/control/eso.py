@@ -21,7 +21,10 @@ s⁴ + k_o1θ s³ + k_o2θ² s² + k_o3θ³ s + k_o4θ⁴: the roots are θ × t
 the linear zone fal's exponents α_i = iγ − (i−1) make the correction homogeneous of negative
 degree (finite-time convergence for γ close to 1). :attr:`NonlinearEso.error_matrix` is the full
 linear-zone error map including the model terms a2, a3; the constructor refuses gains for which
-it is not Hurwitz or its Euler discretisation is not Schur stable.
+it is not Hurwitz, or its Euler discretisation (eq. 30 as one step, :meth:`update`) or the
+predict-then-correct form used by the law (:meth:`predict` + :meth:`correct`) is not Schur
+stable. The model part of the prediction is Euler, as eq. 30 is printed, or optionally the
+exact zero-order-hold transition of the same linear model.
 """
 
 from __future__ import annotations

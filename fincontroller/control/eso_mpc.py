@@ -2,14 +2,23 @@
 
 Per fin-loop step k:
 
-1. clip the command to ±fin limit; TD preview α*_fr, ω*_fr, a*_fr (k … k+N+1) by rolling the
-   planner (eq. 22, 26), then advance the planner one step;
-2. ESO update (eq. 30) with the measured fin angle and the applied (saturated) swashplate;
-3. incremental state x̄(k) = [x̂(k) − x̂(k−1); y(k−1)] (eq. 20), built so that
-   C̄x̄ = [x̂1(k), x̂2(k)] and the uncontrollable combination Δx1 − Ts·y2 is exactly zero;
-   reference incremental states x̄_r(k+m) from the preview; d̂ = increment of the ESO estimate;
+1. clip the command to ±fin limit; TD preview α*_fr, ω*_fr, a*_fr (k … k+N+2) by rolling the
+   planner (eq. 22, 26) — with the command held, or extrapolated at its own rate when it moves
+   no faster than the pump can follow — then advance the planner one step. While the command
+   is held the previous preview (and stacked reference) is shifted by one step instead;
+2. ESO (eq. 30): prediction over the period just ended with the measured, saturated
+   swashplate angle, then correction with the newest fin angle;
+3. incremental state x̄(k) = [x(k) − x(k−1); y(k−1)] (eq. 20) from the estimates (and the
+   measured swashplate when the model carries its lag), built so that C̄x̄ = [x̂1(k), x̂2(k)]
+   and the uncontrollable combination Δx1 − Ts·y2 is exactly zero; reference incremental
+   states from the preview; d̂ = increment of the ESO's disturbance estimate;
 4. QP (eq. 25, 37, 38) → η*; applied move w = ū*_0 + Φ(v̄*_0 − d̂) (eq. 27, 29, 36), clipped
-   to the swashplate limits (a no-op unless the fallback was taken); u*(k) = u*(k−1) + w (eq. 33).
+   to the swashplate limits (a no-op unless the fallback was taken); u*(k) = u*(k−1) + w
+   (eq. 33).
+
+Rocker kinematics: the linear model's input is the rate-equivalent swashplate α_s/cos α
+(the pump flow turns the fin at Q/(A_e·R·cos α)); the law converts at its boundary and scales
+the per-step swashplate bounds by 1/cos α. See docs/tuning.md for why each choice was made.
 
 The swashplate PD (eq. 39) that follows u* at the base tick is composed by
 :class:`~fincontroller.control.fin.FinServo`, not here.
@@ -45,7 +54,6 @@ class EsoMpcLaw:
         command_feedforward: bool = True,
         eso_input_measured: bool = False,
         kinematic_compensation: bool = True,
-        swash_lead: float = 0.0,
         name: str = "mpc",
     ) -> None:
         self.name = name
@@ -81,7 +89,6 @@ class EsoMpcLaw:
         self._xr_valid = False
         self.command_feedforward = command_feedforward
         self.kinematic = kinematic_compensation
-        self.swash_lead = swash_lead
         self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
         self._inv_c_prev = 1.0
         self.eso_input_measured = eso_input_measured
@@ -257,16 +264,7 @@ class EsoMpcLaw:
             u = spec.u_max
         elif u < spec.u_min:
             u = spec.u_min
-        lead = self.swash_lead * (u - self._u_prev)
         self._u_prev = u
-        # Lead on the set-point (a first-order inverse of the swashplate loop's lag, τ = lead·Ts),
-        # so that the applied swashplate follows the planned one; u itself stays the MPC's input.
-        if lead != 0.0:
-            u = u + lead
-            if u > spec.u_max:
-                u = spec.u_max
-            elif u < spec.u_min:
-                u = spec.u_min
         tel.planned_reference_rad = alpha[0]
         tel.planned_rate_rad_s = omega[0]
         tel.swash_setpoint_rad = u
@@ -361,5 +359,4 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         command_feedforward=mc.td.command_feedforward,
         eso_input_measured=e.input == "measured",
         kinematic_compensation=cfg.model.kinematic_compensation,
-        swash_lead=mc.swash_lead_ts,
     )

@@ -78,7 +78,12 @@ class Dispatcher:
             return _err("the controller loop is not running (starting or stopping)")
         loop.submit(req)
         if not req.done.wait(self.answer_timeout_s):
-            return _err(f"the controller loop did not answer within {self.answer_timeout_s:g} s")
+            req.cancelled = True  # not applied later behind the operator's back
+            if not req.done.is_set():
+                return _err(
+                    f"the controller loop did not answer within {self.answer_timeout_s:g} s "
+                    "(request dropped)"
+                )
         out: dict[str, Any] = {
             "ok": req.accepted,
             "reason": req.reason,

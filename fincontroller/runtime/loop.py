@@ -113,13 +113,14 @@ class FakeClock:
 class Request:
     """An operator request handed to the loop; the loop answers at a tick boundary."""
 
-    __slots__ = ("accepted", "done", "kind", "reason", "value")
+    __slots__ = ("accepted", "cancelled", "done", "kind", "reason", "value")
 
     def __init__(self, kind: str, value: Any = None) -> None:
         self.kind = kind  # "mode" | "authority" | "setpoint" | "reset"
         self.value = value
         self.accepted = False
         self.reason = ""
+        self.cancelled = False  # the asker gave up waiting: the loop drops it unapplied
         self.done = threading.Event()
 
     def answer(self, d: Decision) -> None:
@@ -664,6 +665,8 @@ class ControlLoop:
                 req = self.requests.popleft()
             except IndexError:
                 return
+            if req.cancelled:
+                continue
             was = modes.mode
             if req.kind == "mode":
                 d = modes.request_mode(req.value, Source.OPERATOR, self._conditions())

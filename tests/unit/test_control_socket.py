@@ -134,6 +134,11 @@ def test_loop_not_running_or_not_answering() -> None:
     r = d.handle({"cmd": "reset"})
     assert not r["ok"] and "not running" in r["error"]
     rig.loop.running = True  # but nobody ticks it
-    r = d.handle({"cmd": "reset"})
+    rig.to_standby()
+    r = d.handle({"cmd": "mode", "mode": "standby"})
     assert not r["ok"] and "did not answer" in r["error"]
+    r = d.handle({"cmd": "authority", "authority": "local"})
+    assert not r["ok"] and "dropped" in r["error"]
+    rig.tick()  # the loop runs again: the abandoned requests are not applied
+    assert rig.loop.modes.authority.name == "REMOTE"
     rig.close()

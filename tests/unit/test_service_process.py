@@ -179,3 +179,59 @@ def test_unusable_socket_path_exits_1_with_a_logged_reason(tmp_path: Path) -> No
     assert r.returncode == 1
     (line,) = [ln for ln in json_lines(r.stdout) if ln["event"] == "startup_failed"]
     assert line["stage"] == "socket" and "missing-dir" in line["socket"]
+
+
+def test_watchdog_is_fed_only_while_the_loop_ticks(tmp_path: Path) -> None:
+    """In-process: the service's supervision thread stops WATCHDOG=1 when the loop stalls."""
+    import threading
+    from types import SimpleNamespace
+
+    import structlog
+
+    from fincontroller.runtime.modes import Mode
+    from fincontroller.runtime.service import Service
+    from fincontroller.service_config import load_service_config
+
+    cfg = load_service_config(write_config(tmp_path))
+    status = {"mode": "STANDBY", "authority": "REMOTE", "fin_angle_deg": 0.0, "faults": []}
+    status["loop"] = {"lateness_p99_us": 1.0, "overruns": 0}
+    loop = SimpleNamespace(
+        ticks=0,
+        overruns_in_row=0,
+        stopping=False,
+        modes=SimpleNamespace(mode=Mode.STANDBY),
+        status=lambda: status,
+    )
+    fed: list[float] = []
+    notifier = SimpleNamespace(
+        watchdog_interval_s=0.05,
+        ready=lambda _s="": True,
+        status=lambda _s: True,
+        watchdog=lambda: fed.append(time.monotonic()),
+    )
+    phases: dict[str, float] = {}
+
+    def ticker() -> None:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.4:  # healthy: ticks advance
+            loop.ticks += 1
+            time.sleep(0.001)
+        phases["stall"] = time.monotonic()
+        time.sleep(0.4)  # stalled: no ticks
+        phases["overrun"] = time.monotonic()
+        loop.overruns_in_row = cfg.supervision.overrun_trip_streak  # ticking but overrunning
+        t1 = time.monotonic()
+        while time.monotonic() - t1 < 0.4:
+            loop.ticks += 1
+            time.sleep(0.001)
+        phases["end"] = time.monotonic()
+
+    rt = threading.Thread(target=ticker)
+    svc = Service(cfg, None, structlog.get_logger("test"))
+    rt.start()
+    assert svc._supervise(rt, loop, notifier) == 0
+    grace = 2 * notifier.watchdog_interval_s
+    healthy = [t for t in fed if t < phases["stall"]]
+    after_stall = [t for t in fed if phases["stall"] + grace < t]
+    assert len(healthy) >= 4
+    assert after_stall == []

@@ -22,6 +22,7 @@ import grp
 import json
 import math
 import os
+import socket
 import socketserver
 import stat
 import threading
@@ -135,6 +136,18 @@ class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
         super().__init__(path, _Handler, bind_and_activate=False)
 
 
+def _someone_listens(path: Path) -> bool:
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    probe.settimeout(0.5)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return True
+
+
 class ControlServer:
     """The socket server in a background thread; :meth:`start` binds (0660), :meth:`stop`."""
 
@@ -151,6 +164,8 @@ class ControlServer:
         if p.exists() or p.is_symlink():
             if not stat.S_ISSOCK(p.lstat().st_mode):
                 raise OSError(f"{p} exists and is not a socket")
+            if _someone_listens(p):
+                raise OSError(f"{p}: another fincontroller is serving this socket")
             p.unlink()  # stale socket from a previous run
         server = _Server(str(p), self.dispatcher)
         old = os.umask(0o117)  # the socket node is created 0660 from the start

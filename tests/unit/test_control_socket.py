@@ -121,6 +121,11 @@ def test_stale_socket_replaced_and_non_socket_refused(tmp_path: Path) -> None:
     srv.start()
     srv.stop()
     assert not p.exists()
+    live = ControlServer(p, rig.loop)
+    live.start()
+    with pytest.raises(OSError, match="another fincontroller"):
+        ControlServer(p, rig.loop).start()
+    live.stop()
     q = tmp_path / "file"
     q.write_text("x")
     with pytest.raises(OSError, match="not a socket"):

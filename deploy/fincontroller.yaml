@@ -48,6 +48,10 @@ supervision:
   solver_trip_streak: 5
   overrun_trip_streak: 5
   bus_trip_s: 0.1
+  # STANDBY/FAULT output. valve_neutral: 0 A, driver disabled (the issue's requirement).
+  # A pump whose swashplate has no centring spring keeps its displacement with a neutral
+  # valve, and the fin keeps moving: then use swash_zero (docs/operator.md, "Modes").
+  safe_state: valve_neutral
 
 modes:
   initial_authority: remote

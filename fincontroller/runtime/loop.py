@@ -467,12 +467,13 @@ class ControlLoop:
         x.solver_fallbacks = tel.qp_fallbacks
         x.overran = self.overruns_in_row > 0
         x.overruns_in_row = self.overruns_in_row
+        # the servo's outputs are judged only when it ran this tick (a NaN it produced
+        # before a trip must not block the reset forever)
         x.non_finite = not (
-            math.isfinite(valve)
-            and math.isfinite(cmd)
+            math.isfinite(cmd)
             and math.isfinite(fin)
             and math.isfinite(swash)
-            and math.isfinite(servo.swash_setpoint_rad)
+            and (not active or (math.isfinite(valve) and math.isfinite(servo.swash_setpoint_rad)))
         )
         x.bus_healthy = self.bus.healthy
         x.in_init = mode is Mode.INIT

@@ -272,6 +272,9 @@ def test_non_finite_output() -> None:
     active_rig(r)
     law.output = math.nan
     trip_and_check(r, "non_finite", 10)
+    assert r.request("reset").accepted  # the servo is not running in FAULT: no NaN now
+    law.output = 0.0
+    active_rig(r)  # and it runs again, finite
     r.close()
 
 

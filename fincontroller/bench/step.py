@@ -3,8 +3,10 @@
 A closed-loop step response (0 → 40°, 18 kn, 0.02° sensor noise) is recorded once with the
 offline simulator (``hil.sim``; ``--source nominal`` uses the controller's own model instead),
 then replayed: every fin-loop step feeds the recorded measurements to a fresh law + PD and
-times ``law.step`` + ``pd.step``. Each QP the law hands its backend is also solved by an
-independent exact solver (quadprog, cold), and the largest difference is reported.
+times ``law.step`` + ``pd.step`` (wall clock, ``fin_step_us``; and the thread's CPU time,
+``fin_step_cpu_us``, which a descheduled thread does not accumulate — on a shared machine the
+difference is the scheduler, not the code). Each QP the law hands its backend is also solved by
+an independent exact solver (quadprog, cold), and the largest difference of η is reported.
 """
 
 from __future__ import annotations
@@ -28,8 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("proxqp", "daqp"), default="proxqp")
     p.add_argument("--steps", type=int, default=2000, help="fin-loop steps to time")
     p.add_argument("--source", choices=("hil", "nominal"), default="hil")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="controller config override (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="controller config override (repeatable)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -88,6 +95,8 @@ def main(args: argparse.Namespace) -> int:
 
     be.solve = timed_solve  # type: ignore[method-assign]
     step_ns = np.empty(args.steps, dtype=np.int64)
+    cpu_ns = np.empty(args.steps, dtype=np.int64)
+    cpu = time.thread_time_ns
     iters: list[int] = []
     skipped = 0
     fallbacks = 0
@@ -99,10 +108,12 @@ def main(args: argparse.Namespace) -> int:
         if i == 0:
             law.reset(fin[0], swm[0])
             pd.reset(0.0)
+        c0 = cpu()
         t0 = perf()
         sp = law.step(float(cmd[i]), float(fin[i]), float(swm[i]))
         pd.step(sp, float(swm[i]))
         step_ns[k] = perf() - t0
+        cpu_ns[k] = cpu() - c0
         sv = law.solver
         if sv.skipped:
             skipped += 1
@@ -121,6 +132,11 @@ def main(args: argparse.Namespace) -> int:
         "backend": args.backend,
         "steps": args.steps,
         "fin_step_us": {"p50": _pct(us, 50), "p99": _pct(us, 99), "max": float(us.max())},
+        "fin_step_cpu_us": {
+            "p50": _pct(cpu_ns / 1e3, 50),
+            "p99": _pct(cpu_ns / 1e3, 99),
+            "max": float(cpu_ns.max() / 1e3),
+        },
         "qp_solve_us": {
             "p50": _pct(qp_us, 50),
             "p99": _pct(qp_us, 99),

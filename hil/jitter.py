@@ -2,8 +2,9 @@
 
     python -m hil.jitter [--seconds S] [--fifo PRIORITY]
 
-Prints the lateness distribution (ms) of ``time.sleep`` to each 1 ms deadline — the floor
-under any real-time figure of the HIL rig on this machine.
+Prints the lateness distribution (ms) of ``time.sleep`` to each 1 ms deadline, and the CPU
+time a busy loop loses in gaps longer than 2 ms (the virtual CPU taken away by the host) —
+the floor under any real-time figure of the HIL rig on this machine.
 """
 
 from __future__ import annotations
@@ -33,6 +34,24 @@ def measure(seconds: float) -> dict[str, float]:
     return out
 
 
+def busy_gaps(seconds: float) -> dict[str, float]:
+    """Gaps > 2 ms seen by a busy loop reading the monotonic clock."""
+    gaps = []
+    t = time.monotonic()
+    end = t + seconds
+    while t < end:
+        now = time.monotonic()
+        if now - t > 0.002:
+            gaps.append(now - t)
+        t = now
+    g = np.array(gaps) * 1e3
+    return {
+        "busy_gaps_over_2ms": len(gaps),
+        "busy_lost_pct": round(float(g.sum()) / (seconds * 10.0), 2),
+        "busy_gap_max_ms": round(float(g.max()), 1) if len(g) else 0.0,
+    }
+
+
 def main() -> int:
     p = argparse.ArgumentParser(prog="python -m hil.jitter", description=__doc__)
     p.add_argument("--seconds", type=float, default=10.0)
@@ -43,7 +62,7 @@ def main() -> int:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
         except PermissionError:
             print("SCHED_FIFO not permitted; measuring under SCHED_OTHER")
-    print(json.dumps(measure(args.seconds)))
+    print(json.dumps({**measure(args.seconds), **busy_gaps(min(args.seconds, 5.0))}))
     return 0
 
 

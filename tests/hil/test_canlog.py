@@ -1,0 +1,52 @@
+"""A bus recorded in python-can's .asc format decodes with the project's DBC via cantools."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from fincontroller.can.bus import BusConfig, ManagedBus
+from fincontroller.can.codec import Codec
+from hil.canhub import SerialCanHub
+
+pytestmark = pytest.mark.hil
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_recorded_log_decodes_with_the_dbc(tmp_path, suffix):
+    codec = Codec()
+    out = tmp_path / f"bus{suffix}"
+    with SerialCanHub(2, tmp_path / "bus") as hub:
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "hil.canlog", str(out), "--set", "can.interface=serial",
+             "--set", f"can.channel={hub.links[1]}"],
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        bus = ManagedBus(BusConfig(interface="serial", channel=hub.links[0]))
+        time.sleep(1.0)  # the logger's interpreter starts, the hub sees its port
+        fin = codec.encoder("FinAngleSensor")
+        valve = codec.encoder("ValveCommand")
+        for k in range(50):
+            assert bus.send(fin.pack(0.5 * k))
+            assert bus.send(valve.pack(1.0, -2.5))
+            time.sleep(0.002)
+        time.sleep(0.5)
+        logger.send_signal(signal.SIGINT)
+        assert logger.wait(10) == 0, logger.stderr.read().decode()
+        bus.close()
+    reader = can.ASCReader(out) if suffix == ".asc" else can.BLFReader(out)
+    angles, currents = [], []
+    for msg in reader:
+        decoded = codec.db.decode_message(msg.arbitration_id, msg.data)  # cantools + the DBC
+        name = codec.db.get_message_by_frame_id(msg.arbitration_id).name
+        if name == "FinAngleSensor":
+            angles.append(decoded["FinAngle"])
+        elif name == "ValveCommand":
+            currents.append(decoded["ValveCurrent"])
+    assert angles == pytest.approx([0.5 * k for k in range(50)], abs=0.002)
+    assert currents == pytest.approx([-2.5] * 50, abs=0.001)

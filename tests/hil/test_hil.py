@@ -266,3 +266,23 @@ def test_plant_killed_and_restarted(session):
     session.reset_to_standby(timeout_s=10.0)
     session.local_setpoint(0.0)
     rig.wait_for(lambda st: abs(st["fin_angle_deg"]) < 0.5, 5.0)
+
+
+def test_socketcan_vcan0_transport(tmp_path):
+    """The same rig over the kernel's vcan0, where the kernel has vcan."""
+    from hil.rig import HilRig, vcan_available
+
+    if not vcan_available():
+        pytest.skip("no vcan0: this kernel has no CAN support (CONFIG_CAN unset) or vcan is down")
+    with HilRig(tmp_path, transport="socketcan", controller="pid1") as rig:
+        rig.start_plant()
+        time.sleep(0.3)
+        rig.start_daemon()
+        trace = rig.run_ccu("step-0-40")
+        rig.stop_plant()
+        hil, _ = hil_metrics("step-0-40", trace, load_plant_trace(tmp_path / "plant.npz"))
+    offline = simulate("step-0-40", "pid1").metrics
+    assert (
+        abs(hil["settling_time_s"] - offline["settling_time_s"])
+        <= 0.10 * offline["settling_time_s"]
+    )

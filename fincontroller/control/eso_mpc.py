@@ -9,9 +9,15 @@ Per fin-loop step k:
 2. ESO (eq. 30): prediction over the period just ended with the measured, saturated
    swashplate angle, then correction with the newest fin angle;
 3. incremental state x̄(k) = [x(k) − x(k−1); y(k−1)] (eq. 20) from the estimates (and the
-   measured swashplate when the model carries its lag), built so that C̄x̄ = [x̂1(k), x̂2(k)]
-   and the uncontrollable combination Δx1 − Ts·y2 is exactly zero; reference incremental
-   states from the preview; d̂ = increment of the ESO's disturbance estimate;
+   measured swashplate when the model carries its lag), built with Δx1 = Ts·x̂2(k−1) and
+   y1 = x̂1(k) − Δx1 so that C̄x̄ = [x̂1(k), x̂2(k)]; reference incremental states from the
+   preview, built the same way; d̂ = increment of the ESO's disturbance estimate. For the
+   Euler model this puts x̄ exactly on the model's invariant (no uncontrollable component).
+   For the zero-order-hold model the invariant also contains (Ts/2)·Δx2, so x̄ carries a
+   small uncontrollable component that the prediction turns into a drift proportional to
+   the present acceleration. Building x̄ and x̄_r exactly on that invariant was tried and met
+   fewer targets (95 against 98 of 105 cases: 7 plant variants × 5 scenarios × 3 seeds),
+   so the Euler-consistent construction is kept — see docs/tuning.md;
 4. QP (eq. 25, 37, 38) → η*; applied move w = ū*_0 + Φ(v̄*_0 − d̂) (eq. 27, 29, 36), clipped
    to the swashplate limits (a no-op unless the fallback was taken); u*(k) = u*(k−1) + w
    (eq. 33).

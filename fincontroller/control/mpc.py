@@ -26,12 +26,14 @@ Constraints on the applied move: magnitude α_sL ≤ u(k−1) + Σ_{i≤j} w_i �
 (future disturbance increments are predicted to be zero); eq. 38 as typeset adds it to every
 row, which would let every future move exceed the rate limit by the current increment.
 
-Terminal weight. With y = [α, α̇] the incremental state has five components for four degrees
-of freedom: w = Δx1 − Ts·y2 (Euler) is invariant under Ā and not reachable from the inputs, so
-(Ā, B̄) is not stabilisable and the Riccati equation of eq. 23 has no stabilising solution on
-the full state. We solve it on the controllable subspace (Kalman decomposition) and set S = 0
-along the uncontrollable direction; :func:`terminal_weight` verifies the result (closed-loop
-spectral radius < 1, Riccati residual). The law builds x̄(k) with w = 0 exactly.
+Terminal weight. With y = [α, α̇] the incremental state has one component more than degrees
+of freedom: a combination w = ℓᵀx̄ (Euler: Δx1 − Ts·y2; zero-order hold: ≈ Δx1 − Ts·y2 −
+(Ts/2)·Δx2) is invariant under Ā and not reachable from the inputs, so (Ā, B̄) is not
+stabilisable and the Riccati equation of eq. 23 has no stabilising solution on the full
+state. We solve it on the controllable subspace (Kalman decomposition) and set S = 0 along
+the uncontrollable direction; :func:`terminal_weight` verifies the result (closed-loop
+spectral radius < 1, Riccati residual). The law builds x̄(k) and the reference states with
+Δx1 = Ts·y2, which is w = 0 for the Euler model (see eso_mpc for the zero-order-hold case).
 """
 
 from __future__ import annotations

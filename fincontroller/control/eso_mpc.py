@@ -80,6 +80,7 @@ class EsoMpcLaw:
         self._jerk = np.zeros(n + 1)
         self._sref = np.zeros(n + 1)
         self._sp = 0.0
+        self._sref_last = 0.0
         # x̄(k) and the stacked reference X_r live in one buffer z = [x̄; X_r], so that
         # g = [G_x, G_r]·z is a single product.
         self._z = np.zeros(nx + n * nx)
@@ -222,7 +223,9 @@ class EsoMpcLaw:
             last[1] = omega[n] - omega[n - 1]
             last[2] = acc[n] - acc[n - 1]
             if self.lagged:
-                last[3] = self._swash_ref(n) - self._swash_ref(n - 1)
+                s_new = self._swash_ref(n)
+                last[3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
+                self._sref_last = s_new
                 last[4] = alpha[n - 1]
                 last[5] = omega[n - 1]
             else:
@@ -244,6 +247,7 @@ class EsoMpcLaw:
                 jerk += sref
                 np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
                 np.subtract(sref[1 : n + 1], sref[0:n], out=xr[:, 3])
+                self._sref_last = float(sref[n])
                 xr[:, 4] = alpha[0:n]
                 xr[:, 5] = omega[0:n]
             else:

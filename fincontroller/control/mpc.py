@@ -46,6 +46,8 @@ import scipy.linalg
 
 from fincontroller.control.model import LinearModel
 
+_max = np.maximum.reduce  # the ufunc method: no Python-level wrapper on the hot path
+
 
 @dataclass(frozen=True, slots=True)
 class TerminalWeight:
@@ -208,9 +210,9 @@ class CondensedMpc:
         """max(L·η − u, l − L·η) ≤ 0 when feasible; in place, inf for non-finite η."""
         np.dot(self.L, eta, out=work)
         np.subtract(work, self.ub, out=work2)
-        hi = work2.max()
+        hi = _max(work2)
         np.subtract(self.lb, work, out=work2)
-        lo = work2.max()
+        lo = _max(work2)
         m = hi if hi > lo else lo
         return float(m) if math.isfinite(m) else math.inf
 

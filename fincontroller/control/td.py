@@ -32,11 +32,13 @@ def fhan(x1: float, x2: float, r0: float, h0: float) -> float:
     a0 = h0 * x2
     y = x1 + a0
     a1 = math.sqrt(d * (d + 8.0 * abs(y)))
-    a2 = a0 + _sign(y) * (a1 - d) * 0.5
-    sy = (_sign(y + d) - _sign(y - d)) * 0.5
+    sy_ = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else 0.0)  # sign(y)
+    a2 = a0 + sy_ * (a1 - d) * 0.5
+    # fsg(y, d) = (sign(y + d) − sign(y − d))/2: 1 inside |y| < d, 1/2 on the edge, 0 outside
+    sy = 1.0 if -d < y < d else (0.5 if (y == d or y == -d) else 0.0)
     a = (a0 + y - a2) * sy + a2
-    sa = (_sign(a + d) - _sign(a - d)) * 0.5
-    sg = _sign(a)
+    sa = 1.0 if -d < a < d else (0.5 if (a == d or a == -d) else 0.0)  # fsg(a, d)
+    sg = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
     return -r0 * (a / d - sg) * sa - r0 * sg
 
 

@@ -110,3 +110,27 @@ def test_preview_equals_rolling_the_planner_and_leaves_state():
     np.testing.assert_array_equal(alpha, a)
     np.testing.assert_array_equal(omega, w)
     np.testing.assert_array_equal(acc, ac)
+
+
+def _literal_fhan(x1, x2, r0, h0):
+    """Eq. 21 transcribed literally (sign with sign(0) = 0), to check the implementation."""
+    sign = np.sign
+    d = r0 * h0**2
+    a0 = h0 * x2
+    y = x1 + a0
+    a1 = math.sqrt(d * (d + 8 * abs(y)))
+    a2 = a0 + sign(y) * (a1 - d) / 2
+    sy = (sign(y + d) - sign(y - d)) / 2
+    a = (a0 + y - a2) * sy + a2
+    sa = (sign(a + d) - sign(a - d)) / 2
+    return -r0 * (a / d - sign(a)) * sa - r0 * sign(a)
+
+
+def test_fhan_equals_eq21_transcribed_literally():
+    rng = np.random.default_rng(11)
+    r0, h0 = 14.0, 0.0075
+    d = r0 * h0 * h0
+    points = list(rng.normal(scale=[0.05, 0.5], size=(5000, 2)))
+    points += [(d, 0.0), (-d, 0.0), (0.0, 0.0), (d / 2, 0.0), (0.0, d / h0), (2 * d, -d / h0)]
+    for x1, x2 in points:
+        assert fhan(x1, x2, r0, h0) == pytest.approx(_literal_fhan(x1, x2, r0, h0), abs=1e-12)

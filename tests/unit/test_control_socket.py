@@ -13,7 +13,11 @@ import pytest
 
 from fincontroller.runtime.control_socket import ControlServer, Dispatcher
 from fincontroller.runtime.modes import Mode
-from tests.unit.loop_rig import LiveRig, Rig
+
+try:  # tests/ as a package (tests/unit/__init__.py present) or tests/unit on sys.path
+    from tests.unit.loop_rig import LiveRig, Rig
+except ModuleNotFoundError:
+    from loop_rig import LiveRig, Rig  # type: ignore[no-redef]
 
 
 def talk(path: str, *docs: object) -> list[dict]:

@@ -11,7 +11,11 @@ import pytest
 
 from fincontroller import finctl
 from fincontroller.runtime.modes import Mode
-from tests.unit.loop_rig import LiveRig
+
+try:  # tests/ as a package (tests/unit/__init__.py present) or tests/unit on sys.path
+    from tests.unit.loop_rig import LiveRig
+except ModuleNotFoundError:
+    from loop_rig import LiveRig  # type: ignore[no-redef]
 
 
 def run(sock: str, *argv: str) -> tuple[int, str, str]:

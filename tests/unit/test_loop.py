@@ -17,7 +17,11 @@ from fincontroller.control.registry import swash_pd_from_config
 from fincontroller.faults import FAULT_BITS
 from fincontroller.runtime.modes import Authority, Mode
 from fincontroller.service_config import controller_config
-from tests.unit.loop_rig import Rig
+
+try:  # tests/ as a package (tests/unit/__init__.py present) or tests/unit on sys.path
+    from tests.unit.loop_rig import Rig
+except ModuleNotFoundError:
+    from loop_rig import Rig  # type: ignore[no-redef]
 
 DEG = math.pi / 180.0
 

@@ -473,7 +473,15 @@ class ControlLoop:
             math.isfinite(cmd)
             and math.isfinite(fin)
             and math.isfinite(swash)
-            and (not active or (math.isfinite(valve) and math.isfinite(servo.swash_setpoint_rad)))
+            and (
+                not active
+                or (
+                    math.isfinite(valve)
+                    and math.isfinite(servo.swash_setpoint_rad)
+                    and math.isfinite(tel.planned_reference_rad)
+                    and math.isfinite(tel.disturbance_estimate)
+                )
+            )
         )
         x.bus_healthy = self.bus.healthy
         x.in_init = mode is Mode.INIT

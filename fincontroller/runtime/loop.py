@@ -310,6 +310,7 @@ class ControlLoop:
         self.e2e_errors: dict[str, int] = dict.fromkeys(LOOP_INPUTS, 0)
         self.e2e_total = 0
         self._qp_iter_max = 0
+        self.servo_errors = 0  # exceptions raised by the fin servo (each one a trip)
         self._servo_running = False
         self._safe_swash = cfg.supervision.safe_state == "swash_zero"
         self._safe_running = False
@@ -442,18 +443,23 @@ class ControlLoop:
                 servo.reset(fin, swash)
                 self._servo_running = True
                 self._safe_running = False
-            if servo.fin_step_due:
-                t0 = self.clock.monotonic_ns()
-                valve = servo.tick(cmd, fin, swash)
-                t1 = self.clock.monotonic_ns()
-                self.fin_step.add(t1 - t0)
-                if t1 > deadline + self.fin_period_ns:
-                    self.fin_deadline_misses += 1
-                it = servo.telemetry.qp_iterations
-                if it > self._qp_iter_max:
-                    self._qp_iter_max = it
-            else:
-                valve = servo.tick(cmd, fin, swash)
+            try:
+                if servo.fin_step_due:
+                    t0 = self.clock.monotonic_ns()
+                    valve = servo.tick(cmd, fin, swash)
+                    t1 = self.clock.monotonic_ns()
+                    self.fin_step.add(t1 - t0)
+                    if t1 > deadline + self.fin_period_ns:
+                        self.fin_deadline_misses += 1
+                    it = servo.telemetry.qp_iterations
+                    if it > self._qp_iter_max:
+                        self._qp_iter_max = it
+                else:
+                    valve = servo.tick(cmd, fin, swash)
+            except Exception as exc:  # a raising law is a non-finite output: trip, neutral
+                valve = math.nan
+                self.servo_errors += 1
+                self.log.put("servo_error", {"error": f"{type(exc).__name__}: {exc}"})
         else:
             cmd = 0.0
             self._servo_running = False

@@ -295,6 +295,32 @@ def test_non_finite_planned_reference_trips_and_never_kills_the_loop() -> None:
     r.close()
 
 
+class RaisingLaw(StubLaw):
+    def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        if self.failures:
+            raise RuntimeError("solver exploded")
+        return super().step(command_rad, fin_angle_rad, swash_angle_rad)
+
+
+def test_law_exception_trips_in_the_same_tick_and_the_loop_keeps_running() -> None:
+    base = Rig()
+    ccfg = controller_config(base.cfg)
+    base.close()
+    law = RaisingLaw(ccfg.fin_loop_period_s)
+    r = Rig(servo=FinServo(law, swash_pd_from_config(ccfg)))
+    active_rig(r)
+    law.failures = 1
+    trip_and_check(r, "non_finite", 10)
+    assert r.loop.servo_errors == 1
+    assert any(e == "servo_error" and "solver exploded" in f["error"] for e, f in r.events)
+    r.tick(100)
+    assert r.mode is Mode.FAULT  # latched; the loop is still ticking
+    assert r.request("reset").accepted  # the servo does not run in FAULT: no cause now
+    law.failures = 0
+    active_rig(r)
+    r.close()
+
+
 def test_overrun_streak(rig: Rig) -> None:
     active_rig(rig)
     rig.clock.lag_ns = (

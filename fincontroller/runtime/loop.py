@@ -311,6 +311,8 @@ class ControlLoop:
         self.e2e_total = 0
         self._qp_iter_max = 0
         self.servo_errors = 0  # exceptions raised by the fin servo (each one a trip)
+        self.tick_errors = 0  # exceptions anywhere else in a tick (each one latches FAULT)
+        self._last_error_tick = -2
         self._servo_running = False
         self._safe_swash = cfg.supervision.safe_state == "swash_zero"
         self._safe_running = False
@@ -374,7 +376,10 @@ class ControlLoop:
         self.lateness.add(late)
         if late > self.lateness_max_ns:
             self.lateness_max_ns = late
-        self.step(start, deadline)
+        try:
+            self.step(start, deadline)
+        except Exception as exc:  # the real-time thread must not die: neutral, FAULT, go on
+            self._tick_failed(exc)
         end = clock.monotonic_ns()
         self.tick_work.add(end - start)
         deadline += period
@@ -388,6 +393,26 @@ class ControlLoop:
         else:
             self.overruns_in_row = 0
         return deadline
+
+    def _tick_failed(self, exc: Exception) -> None:
+        """Last resort for an exception anywhere in a tick: valve neutral, latch FAULT.
+
+        The tick is abandoned where it raised; a second neutral frame in the same tick is
+        harmless. Only the first error of a streak is logged (every one is counted).
+        """
+        self.tick_errors += 1
+        self.valve_a = 0.0
+        self._servo_running = False
+        self._safe_running = False
+        was = self.modes.mode
+        self.modes.trip()
+        self.bus.send(self._valve.pack(0, 0.0))
+        if self._last_error_tick != self.ticks - 1:
+            self.log.put(
+                "tick_error",
+                {"error": f"{type(exc).__name__}: {exc}", "from": was.name, "mode": "FAULT"},
+            )
+        self._last_error_tick = self.ticks
 
     def shutdown(self) -> None:
         """Valve to neutral, final status frames and snapshot (on stop and on any exit)."""
@@ -874,6 +899,8 @@ class ControlLoop:
                 "fin_step_p99_us": fin_p["p99"],
                 "tick_work_p99_us": percentiles_us(self.tick_work.last(STATUS_WINDOW))["p99"],
                 "fin_deadline_misses": s["fin_deadline_misses"],
+                "servo_errors": self.servo_errors,
+                "tick_errors": self.tick_errors,
                 "window_ticks": len(lat),
             },
             "stopping": bool(s["stopping"]),

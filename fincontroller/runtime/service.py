@@ -30,7 +30,9 @@ SWITCH_INTERVAL_S = 1e-4
 EXIT_STARTUP = 1
 LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING}
 LEVELS["error"] = logging.ERROR
-WARNING_EVENTS = frozenset({"fault_trip", "ccu_lost", "realtime_not_applied", "bus_down"})
+WARNING_EVENTS = frozenset(
+    {"fault_trip", "ccu_lost", "realtime_not_applied", "bus_down", "servo_error", "tick_error"}
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

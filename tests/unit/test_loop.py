@@ -228,6 +228,37 @@ def test_bus_unhealthy_warning_then_trip() -> None:
     r.close()
 
 
+class RaisingBus(FlakyBus):
+    """ManagedBus whose ``drain`` raises while ``raise_ticks`` > 0 (a bug anywhere in a tick)."""
+
+    raise_ticks = 0
+
+    def drain(self, max_frames: int, into: object = None) -> object:
+        if self.raise_ticks:
+            self.raise_ticks -= 1
+            raise RuntimeError("drain exploded")
+        return self._bus.drain(max_frames, into)
+
+
+def test_exception_anywhere_in_a_tick_is_neutral_and_fault_not_a_dead_loop() -> None:
+    r = Rig(bus_wrapper=RaisingBus)
+    active_rig(r, 5.0)
+    r.flush()
+    assert r.valve[-1][0] == 1
+    r.bus.raise_ticks = 3
+    r.tick()  # raised inside the tick: this tick's valve command is neutral
+    r.flush()
+    assert r.valve[-1] == (0, 0.0) and r.mode is Mode.FAULT
+    r.tick(100)  # the loop keeps ticking, latched
+    r.flush()
+    assert r.mode is Mode.FAULT and all(v == (0, 0.0) for v in r.valve[-100:])
+    assert r.loop.tick_errors == 3 and r.status()["loop"]["tick_errors"] == 3
+    assert [e for e, _ in r.events].count("tick_error") == 1  # one per streak
+    assert r.request("reset").accepted
+    active_rig(r)
+    r.close()
+
+
 class StubLaw:
     """A fin law whose solver failures and output a test controls."""
 

@@ -173,7 +173,7 @@ def test_sigterm_during_motion_neutral_exit_0_clean_restart(session):
 
 
 def test_garbage_on_the_bus_is_counted_and_harmless(session):
-    """Random IDs, lengths and payloads at ~3 kHz (seeded): no crash, no trip, control goes on,
+    """Random IDs, lengths and payloads at several kHz (seeded): no crash, no trip, control goes on,
     and every bad frame that reaches the daemon (its acceptance filter passes only its input
     IDs, as socketcan's would) is counted as an E2E error."""
     import can
@@ -191,19 +191,25 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     before = rig.status()
     bus = ManagedBus(BusConfig(interface=rig.transport, channel=rig.channel(INJECTOR)))
     rng = np.random.default_rng(20261212)
+    n = 40_000  # drawn up front, so that the sending loop only sends
+    ids = rng.integers(0, 0x800, n)  # uniform over the 11-bit IDs
+    lengths = rng.integers(0, 9, n)
+    payloads = rng.integers(0, 256, (n, 8), dtype=np.uint8)
+    frames = [
+        can.Message(arbitration_id=int(i), data=payloads[k, :d].tobytes(), is_extended_id=False)
+        for k, (i, d) in enumerate(zip(ids, lengths, strict=True))
+    ]
     sent = bad_for_daemon = 0
     uncertain = 0  # send() reported a tty timeout: the frame may or may not have left
     time.sleep(0.1)  # the hub notices a newly opened port within 20 ms
     t0 = time.monotonic()
     t_end = t0 + 4.0
+    k = 0
     try:
-        while time.monotonic() < t_end:
-            for _ in range(3):  # 3 frames per ms
-                fid = int(rng.integers(0, 0x800))  # uniform over the 11-bit IDs
-                data = rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8).tobytes()
-                msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+        while time.monotonic() < t_end and k < n:
+            for msg in frames[k : k + 8]:  # bursts of 8, then 1 ms
                 bad = False
-                if fid in inputs:
+                if msg.arbitration_id in inputs:
                     try:
                         codec.decode(msg)
                     except E2EError:
@@ -215,6 +221,7 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
                     continue
                 sent += 1
                 bad_for_daemon += bad
+            k += 8
             time.sleep(0.001)
         rate = sent / (time.monotonic() - t0)
         session.local_setpoint(-10.0)
@@ -229,7 +236,7 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     assert rig.daemon is not None and rig.daemon.poll() is None
     assert st["mode"] == "LOCAL"  # no trip
     assert set(st["faults"]) <= TIMING_WARNINGS, st["faults"]
-    assert rate > 1000  # several kHz attempted; at least 1 kHz delivered on this machine
+    assert rate > 2000  # several kHz (5 kHz measured here with other work running)
     assert bad_for_daemon > 0
     assert bad_for_daemon <= counted <= bad_for_daemon + uncertain
 

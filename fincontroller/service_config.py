@@ -20,6 +20,7 @@ from typing import Any
 
 from fincontroller.can.bus import BusConfig
 from fincontroller.control.config import ControllerConfig
+from fincontroller.control.fin import FinServo
 from fincontroller.controller_config import load_controller_config
 from fincontroller.runtime.supervision import Limits
 from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
@@ -284,6 +285,21 @@ def controller_config(cfg: ServiceConfig) -> ControllerConfig:
             f"(available: {known})"
         )
     return ccfg
+
+
+def fin_servo(cfg: ServiceConfig, ccfg: ControllerConfig) -> FinServo:
+    """The fin servo of ``controller.name``, built as part of validation.
+
+    Values the control core refuses although each is in its range (ESO gains not Hurwitz or
+    not stable at Ts, a Riccati weight that does not stabilise, …) are a ConfigError like any
+    other bad value, so ``--check`` finds them and start-up exits 2 before touching the bus.
+    """
+    from fincontroller.control.registry import build_fin_servo
+
+    try:
+        return build_fin_servo(cfg.controller.name, ccfg)
+    except ValueError as exc:
+        raise ConfigError(f"controller: {exc}") from exc
 
 
 def bus_config(cfg: ServiceConfig) -> BusConfig:

@@ -324,7 +324,10 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         du_min=-du,
         du_max=du,
     )
-    mpc = CondensedMpc(model, spec, phi=1.0 / eq17.b if tau > 0.0 else None)
+    try:
+        mpc = CondensedMpc(model, spec, phi=1.0 / eq17.b if tau > 0.0 else None)
+    except ValueError as exc:  # name the section whose values were refused
+        raise ValueError(f"mpc (horizon, weights, model): {exc}") from exc
     s = mc.solver
     settings = QpSettings(
         eps_abs=s.eps_abs,
@@ -348,17 +351,20 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         max_angle_rad=cfg.fin_limit_rad,
     )
     e = mc.eso
-    eso = NonlinearEso(
-        eq17.a2,
-        eq17.a3,
-        eq17.b,
-        theta=e.theta,
-        k=e.k,
-        gamma=e.gamma,
-        lam=e.lam,
-        ts=ts,
-        discretisation=e.discretisation,
-    )
+    try:
+        eso = NonlinearEso(
+            eq17.a2,
+            eq17.a3,
+            eq17.b,
+            theta=e.theta,
+            k=e.k,
+            gamma=e.gamma,
+            lam=e.lam,
+            ts=ts,
+            discretisation=e.discretisation,
+        )
+    except ValueError as exc:
+        raise ValueError(f"mpc.eso: {exc}") from exc
     return EsoMpcLaw(
         td=td,
         eso=eso,

@@ -1,12 +1,12 @@
 """``fincontroller run --config FILE [--set KEY=VALUE]…``: the controller service (daemon).
 
-Start-up: validate the configuration (a bad key or value names the key; exit 2 before the
-bus is touched), build the codec, the fin servo and the bus, open the operator socket
-(0660), start the real-time loop in its own thread (real-time settings applied there and
-reported), then ``READY=1``. While running: ``STATUS=`` once a second, ``WATCHDOG=1`` only
-while the loop is healthy (its tick counter advances and it is not in an overrun streak).
-SIGTERM/SIGINT: the loop stops at the next tick boundary, writes the valve to neutral,
-sends a final status, and the process exits 0 well within 1 s.
+Start-up: validate the configuration, building the fin servo as part of it (a bad key or
+value names the key; exit 2 before the bus is touched), build the codec and the bus, open
+the operator socket (0660), start the real-time loop in its own thread (real-time settings
+applied there and reported), then ``READY=1``. While running: ``STATUS=`` once a second,
+``WATCHDOG=1`` only while the loop is healthy (its tick counter advances and it is not in
+an overrun streak). SIGTERM/SIGINT: the loop stops at the next tick boundary, writes the
+valve to neutral, sends a final status, and the process exits 0 well within 1 s.
 
 Logs: structlog, JSON lines on stdout (for journald); the console renderer on a tty.
 """
@@ -70,11 +70,12 @@ def configure_logging(level: str, fmt: str) -> structlog.typing.FilteringBoundLo
 
 def main(args: argparse.Namespace) -> int:
     # -- 1. configuration: nothing is opened before it is known to be valid
-    from fincontroller.service_config import controller_config, load_service_config
+    from fincontroller.service_config import controller_config, fin_servo, load_service_config
 
     try:
         cfg = load_service_config(args.config, args.overrides)
         ccfg = controller_config(cfg)
+        servo = fin_servo(cfg, ccfg)  # the core's own checks (ESO, Riccati) are validation
     except ConfigError as exc:
         print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -83,16 +84,17 @@ def main(args: argparse.Namespace) -> int:
         return 0
 
     log = configure_logging(cfg.service.log_level, cfg.service.log_format)
-    return Service(cfg, ccfg, log).run()
+    return Service(cfg, ccfg, log, servo=servo).run()
 
 
 class Service:
     """Owns the threads and objects of one daemon run."""
 
-    def __init__(self, cfg: Any, ccfg: Any, log: Any) -> None:
+    def __init__(self, cfg: Any, ccfg: Any, log: Any, *, servo: Any = None) -> None:
         self.cfg = cfg
         self.ccfg = ccfg
         self.log = log
+        self.servo = servo  # built during validation by main(); else built in run()
         self.stop = threading.Event()
         self.rt_report: list[dict[str, object]] = []
         self.loop_error: BaseException | None = None
@@ -115,7 +117,7 @@ class Service:
         notifier = Notifier()
         try:
             codec = Codec(cfg.can.dbc)
-            servo = build_fin_servo(cfg.controller.name, self.ccfg)
+            servo = self.servo or build_fin_servo(cfg.controller.name, self.ccfg)
         except Exception as exc:
             log.error("startup_failed", stage="controller", error=str(exc))
             return EXIT_STARTUP

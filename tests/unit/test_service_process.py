@@ -95,6 +95,29 @@ def test_config_error_exits_non_zero_before_touching_anything(tmp_path: Path) ->
     assert ok.returncode == 0 and "valid" in ok.stdout
 
 
+@pytest.mark.parametrize(
+    ("override", "needle"),
+    [
+        ("mpc.eso.k=[-4.0, 6.0, 4.0, 1.0]", "controller: mpc.eso: ESO gains give a non-Hurwitz"),
+        ("mpc.eso.k=[4.0, 6.0, 4.0]", "controller: mpc.eso: k needs four gains"),
+    ],
+)
+def test_values_the_control_core_refuses_are_config_errors(
+    tmp_path: Path, override: str, needle: str
+) -> None:
+    """In range field by field, refused by the core: --check says so, start-up exits 2."""
+    cfg = write_config(tmp_path)
+    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
+    sets = ["--set", "controller.name=mpc", "--set", f"controller.overrides=['{override}']"]
+    for extra in (["--check"], []):
+        r = subprocess.run(
+            [*cmd, *sets, *extra], capture_output=True, text=True, cwd=REPO, timeout=60
+        )
+        assert r.returncode == 2, (extra, r.returncode, r.stdout, r.stderr)
+        assert needle in r.stderr
+        assert not (tmp_path / "ctl.sock").exists()
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_neutral_final_status_exit_0_within_1s(tmp_path: Path, signum: int) -> None:
     notify = NotifyListener(tmp_path)

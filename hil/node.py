@@ -39,6 +39,7 @@ from hil.sensors import AngleSensor
 DEG = math.pi / 180.0
 TICK_S = 0.001
 LOOP_INPUT_IDS = frozenset({0x10, 0x11, 0x20, 0x40, 0x50})  # never used by ``garbage``
+MAX_SAMPLES_PER_TICK = 5  # after a stall, the newest few samples go out, one frame each
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,8 @@ class PlantNode:
         self.swash_sensor.reset(0.0)
         self.fin_meas = self.plant.fin_angle_rad
         self.swash_meas = 0.0
+        # samples of this tick's catch-up, sent one frame each (as the sensor would have)
+        self._samples: deque[tuple[float, float]] = deque(maxlen=MAX_SAMPLES_PER_TICK)
         self.faults = ActiveFaults(cfg.faults)
         self.valve_a = 0.0
         self.valve_enabled = False
@@ -191,6 +194,7 @@ class PlantNode:
             self.plant.advance(self.valve_a, TICK_S, self.valve_enabled)
             self.fin_meas = self.fin_sensor.sample(self.plant.fin_angle_rad)
             self.swash_meas = self.swash_sensor.sample(self.plant.swash_angle_rad)
+            self._samples.append((self.fin_meas, self.swash_meas))
             st = self.plant.state
             self._trace.append(
                 (time.monotonic(), st.fin_rad, self.plant.swash_angle_rad, self.valve_a,
@@ -233,8 +237,10 @@ class PlantNode:
         self.counts["frames_sent"] += 1
 
     def _send_periodic(self, f: dict[str, float]) -> None:
-        self._sensor_frame("fin", self.enc_fin, self.fin_meas, f)
-        self._sensor_frame("swash", self.enc_swash, self.swash_meas, f)
+        for fin, swash in self._samples:
+            self._sensor_frame("fin", self.enc_fin, fin, f)
+            self._sensor_frame("swash", self.enc_swash, swash, f)
+        self._samples.clear()
         if self.ticks % 10 == 0:
             st = self.plant.state
             off = f.get("pressure_offset", 0.0)

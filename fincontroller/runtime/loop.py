@@ -518,6 +518,7 @@ class ControlLoop:
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)
         x.fin_new = False
+        x.fin_samples = 0
         x.fin_e2e_bad = False
         x.swash_e2e_bad = False
         if tripped is not None:
@@ -618,6 +619,7 @@ class ControlLoop:
                 self.fin_rad = sig["FinAngle"] * DEG
                 x.fin_rad = self.fin_rad
                 x.fin_new = True
+                x.fin_samples += 1
                 x.fin_last_ns = now
                 x.fin_e2e_bad_in_row = 0
             elif fid == swash_id:

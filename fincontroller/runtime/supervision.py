@@ -62,7 +62,10 @@ class Inputs:
     """What the loop knows this tick; a single instance is mutated in place every tick.
 
     ``*_last_ns`` are the times of the newest *valid* frame of each source (-1: never).
-    ``fin_new`` says whether ``fin_rad`` is a new sample this tick.
+    ``fin_new`` says whether ``fin_rad`` is a new sample this tick, ``fin_samples`` how many
+    valid fin frames arrived this tick (the newest is that many sensor cycles after the
+    previous tick's newest: frames that arrive in a burst after transport jitter must not
+    look like a jump of the fin).
     """
 
     __slots__ = (
@@ -74,6 +77,7 @@ class Inputs:
         "fin_last_ns",
         "fin_new",
         "fin_rad",
+        "fin_samples",
         "hpu_last_ns",
         "in_init",
         "non_finite",
@@ -104,6 +108,7 @@ class Inputs:
         self.swash_e2e_bad = False
         self.swash_e2e_bad_in_row = 0
         self.fin_new = False
+        self.fin_samples = 0
         self.fin_rad = 0.0
         self.command_rad = 0.0
         self.servo_active = False
@@ -274,8 +279,9 @@ class Supervisor:
             bad = abs(fin) > lim.fin_range_rad
             if self._prev_fin_ns >= 0 and math.isfinite(self._prev_fin):
                 dt = (now - self._prev_fin_ns) * 1e-9
-                if dt < lim.fin_sample_period_s:
-                    dt = lim.fin_sample_period_s
+                dt_sensor = max(x.fin_samples, 1) * lim.fin_sample_period_s
+                if dt < dt_sensor:
+                    dt = dt_sensor
                 if abs(fin - self._prev_fin) > lim.fin_rate_limit_rad_s * dt:
                     bad = True
             self._prev_fin = fin

@@ -132,6 +132,25 @@ def test_fin_out_of_range_and_implausible_rate() -> None:
     assert out == ["fin_out_of_range"]
 
 
+def test_burst_of_fin_frames_is_not_a_jump() -> None:
+    """Frames arriving together after transport jitter: the newest is several sensor cycles
+    newer than the last tick's, so its difference is judged over those cycles."""
+    r = Rig()
+    r.tick()
+    for i in range(5):  # 0.2° per tick at 100°/s: two 1 ms sensor samples per tick
+        r.x.fin_rad = math.radians(0.2 * (i + 1))
+        r.x.fin_samples = 2
+        assert r.tick() == []
+        assert r.level("fin_out_of_range") is Level.NONE
+    r2 = Rig()
+    r2.tick()
+    for i in range(3):  # the same jumps from single samples: 200°/s, implausible
+        r2.x.fin_rad = math.radians(0.2 * (i + 1))
+        r2.x.fin_samples = 1
+        out = r2.tick()
+    assert out == ["fin_out_of_range"]
+
+
 def test_over_travel_threshold() -> None:
     r = Rig()
     r.x.fin_rad = math.radians(43.9)

@@ -278,6 +278,7 @@ def controller_config(cfg: ServiceConfig) -> ControllerConfig:
         raise ConfigError(f"controller: {exc}") from exc
     from fincontroller.control.registry import available_controllers
 
+    _check_mode_limits(cfg, ccfg)
     if cfg.controller.name not in available_controllers(ccfg):
         known = ", ".join(available_controllers(ccfg))
         raise ConfigError(
@@ -285,6 +286,29 @@ def controller_config(cfg: ServiceConfig) -> ControllerConfig:
             f"(available: {known})"
         )
     return ccfg
+
+
+def _check_mode_limits(cfg: ServiceConfig, ccfg: ControllerConfig) -> None:
+    """No mode may command beyond the controller's ``fin_limit_deg``.
+
+    The MPC law clips its command there while the loop's follow-up check compares the fin
+    with the mode's (larger) command: an accepted set-point would end in a follow_up trip.
+    """
+    fin_lim = ccfg.fin_limit_deg
+    m = cfg.modes
+    limits = [
+        ("modes.local_limit_deg", m.local_limit_deg),
+        ("modes.zero_speed_limit_deg", m.zero_speed_limit_deg),
+    ]
+    limits += [
+        (f"modes.conventional_speed_limit[{i}].limit_deg", p.limit_deg)
+        for i, p in enumerate(m.conventional_speed_limit)
+    ]
+    for key, value in limits:
+        if value > fin_lim:
+            raise ConfigError(
+                f"{key}: {value:g} exceeds the controller's fin_limit_deg ({fin_lim:g})"
+            )
 
 
 def fin_servo(cfg: ServiceConfig, ccfg: ControllerConfig) -> FinServo:

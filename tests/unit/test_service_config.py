@@ -101,6 +101,19 @@ def test_controller_overrides_errors_are_prefixed(tmp_path: Path) -> None:
         controller_config(cfg)
 
 
+def test_mode_limits_beyond_the_controller_fin_limit_are_refused(tmp_path: Path) -> None:
+    """Else an accepted set-point beyond the law's fin_limit_deg ends in a follow_up trip."""
+    text = MINIMAL + "controller: {overrides: ['fin_limit_deg=30']}\n"
+    cfg = load_service_config(write(tmp_path, text))
+    with pytest.raises(ConfigError, match=r"modes.local_limit_deg: 43 exceeds .* \(30\)"):
+        controller_config(cfg)
+    ok = ["modes.local_limit_deg=30", "modes.zero_speed_limit_deg=30"]
+    controller_config(load_service_config(write(tmp_path, text), ok))  # table tops out at 30
+    cfg = load_service_config(write(tmp_path, text), [*ok, "modes.zero_speed_limit_deg=31"])
+    with pytest.raises(ConfigError, match=r"modes.zero_speed_limit_deg: 31"):
+        controller_config(cfg)
+
+
 def test_speed_limit_interpolates_and_holds(tmp_path: Path) -> None:
     cfg = load_service_config(write(tmp_path, MINIMAL))
     pts = cfg.modes.conventional_speed_limit

@@ -83,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
         traces = {}
         for name in args.scenarios:
             print(f"\n▶ {name}", flush=True)
-            traces[name] = rig.run_ccu(name, show_progress=True)
+            traces[name] = _run_with_reset(rig, name)
             st = rig.status()
             late = st["loop"].get("lateness_p99_us")
             print(f"  done: mode {st['mode']}, faults {st['faults'] or 'none'}, "
@@ -113,6 +113,24 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results))
     return 0
+
+
+def _run_with_reset(rig: HilRig, name: str, attempts: int = 2) -> Path:
+    """Run one scenario; after a trip (on this VM: a host stall long enough for a sensor
+    timeout, docs/hil.md) say so, reset from the operator side and run it once more."""
+    for attempt in range(attempts):
+        st = rig.status()
+        if st["mode"] == "FAULT":
+            print(f"  the controller is in FAULT ({', '.join(st['faults'])}): finctl reset")
+            rig.wait_for(lambda s: rig.finctl("reset")[0] == 0 or s["mode"] != "FAULT", 5.0)
+        try:
+            return rig.run_ccu(name, show_progress=True)
+        except RuntimeError as exc:
+            if attempt == attempts - 1:
+                raise
+            st = rig.status()
+            print(f"\n  run failed ({exc}); faults {st['faults']}; repeating", flush=True)
+    raise AssertionError("unreachable")
 
 
 def _plot_hil(off: Any, hil_tr: dict[str, Any], controller: str, path: Path, plot: Any) -> None:

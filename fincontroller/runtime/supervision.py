@@ -191,6 +191,7 @@ class Supervisor:
         self._follow_trip_ns = _ns(limits.follow_up_trip_s)
         self._bus_trip_ns = _ns(limits.bus_trip_s)
         self._prev_fin = math.nan
+        self._travel_prev = 0.0
         self._prev_fin_ns = -1
         self._range_in_row = 0
         self._follow_since = -1
@@ -293,7 +294,19 @@ class Supervisor:
                 set_(self._range, Level.WARNING, now)
             else:
                 set_(self._range, Level.NONE, now)
-            set_(self._travel, Level.TRIP if abs(fin) > lim.over_travel_rad else Level.NONE, now)
+            # Over-travel trips while the servo drives the fin further out beyond the limit.
+            # Resting beyond it with the servo off (after the trip, or pushed there) is a
+            # warning, so that a reset is possible and the servo can bring the fin back in —
+            # as a steering gear's limit cuts the outward drive only.
+            mag = abs(fin)
+            outward = mag > self._travel_prev
+            self._travel_prev = mag
+            if mag <= lim.over_travel_rad:
+                set_(self._travel, Level.NONE, now)
+            elif x.servo_active and outward:
+                set_(self._travel, Level.TRIP, now)
+            else:
+                set_(self._travel, Level.WARNING, now)
 
         if x.servo_active and math.isfinite(fin):
             if abs(x.command_rad - fin) > lim.follow_up_band_rad:

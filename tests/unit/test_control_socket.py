@@ -99,18 +99,18 @@ def test_bad_requests(live: LiveRig, doc: object, needle: str) -> None:
 
 def test_fault_and_reset_over_socket(live: LiveRig) -> None:
     with live.paused():
-        live.rig.script.fin_override_deg = 44.8
+        live.rig.script.oil_temperature_c = 90.0  # above the trip level
     t0 = time.monotonic()
     while live.rig.loop.modes.mode is not Mode.FAULT:
         assert time.monotonic() - t0 < 5
         time.sleep(0.005)
     (s,) = talk(live.path, {"cmd": "status"})
-    assert "over_travel" in s["status"]["faults"]
+    assert "oil_temperature_high" in s["status"]["faults"]
     (r,) = talk(live.path, {"cmd": "reset"})
-    assert not r["ok"] and "over_travel" in r["error"]
+    assert not r["ok"] and "oil_temperature_high" in r["error"]
     with live.paused():
-        live.rig.script.fin_override_deg = None
-        live.rig.tick(3)
+        live.rig.script.oil_temperature_c = 40.0
+        live.rig.tick(15)  # a fresh HpuStatus (10 ms cycle)
     (r,) = talk(live.path, {"cmd": "reset"})
     assert r["ok"] and r["mode"] == "STANDBY"
 

@@ -148,14 +148,16 @@ def test_over_travel(rig: Rig) -> None:
     active_rig(rig)
     rig.script.fin_override_deg = 44.5
     trip_and_check(rig, "over_travel", 5)
-    # cause present: reset refused, naming it
-    r = rig.request("reset")
-    assert not r.accepted and "over_travel" in r.reason
-    rig.script.fin_override_deg = 10.0
+    # At rest beyond the limit with the valve neutral the cause no longer drives the fin
+    # outward: reset is accepted (STANDBY, the warning still shown) so that the servo can
+    # bring the fin back in.
     rig.tick(5)
     r = rig.request("reset")
     assert r.accepted, r.reason
-    assert rig.mode is Mode.STANDBY and rig.status()["faults"] == []
+    assert rig.mode is Mode.STANDBY and "over_travel" in rig.status()["faults"]
+    rig.script.fin_override_deg = 10.0
+    rig.tick(5)
+    assert rig.status()["faults"] == []
 
 
 def test_follow_up_warning_then_trip(rig: Rig) -> None:
@@ -384,6 +386,28 @@ def ccu_rig() -> Rig:
     r.to_standby()
     r.tick(20)
     return r
+
+
+def test_a_held_ccu_request_does_not_engage_after_a_restart() -> None:
+    """The first CCU frame after start only primes the edge detector.
+
+    Before: a CCU still sending ModeRequest=CONVENTIONAL from before a daemon restart engaged
+    the fin when its first frame happened to arrive after INIT ended (HPU and CCU frames have
+    independent phases), and not when it arrived during INIT.
+    """
+    r = Rig()
+    r.to_standby()  # INIT over before the first CCU frame arrives
+    r.script.send_ccu = True
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)  # held across the restart
+    r.script.ccu_command_deg = 5.0
+    r.tick(50)
+    assert r.mode is Mode.STANDBY
+    r.script.ccu_mode = 0  # a new request: 0 for a frame, then the mode
+    r.tick(20)
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    r.close()
 
 
 def test_conventional_tracks_ccu_with_speed_limit() -> None:

@@ -119,6 +119,7 @@ def test_e2e_warning_then_trip_after_consecutive_bad_frames() -> None:
 
 def test_fin_out_of_range_and_implausible_rate() -> None:
     r = Rig()
+    r.x.servo_active = True
     r.tick()
     r.x.fin_rad = math.radians(50.0)  # beyond the sensor's plausible range (and a jump)
     assert r.tick() == ["over_travel"]
@@ -153,10 +154,33 @@ def test_burst_of_fin_frames_is_not_a_jump() -> None:
 
 def test_over_travel_threshold() -> None:
     r = Rig()
+    r.x.servo_active = True
     r.x.fin_rad = math.radians(43.9)
     r.tick()
     assert r.level("over_travel") is Level.NONE
     r.x.fin_rad = math.radians(44.05)
+    assert r.tick() == ["over_travel"]
+
+
+def test_over_travel_at_rest_beyond_the_limit_lets_a_reset_bring_it_back() -> None:
+    r = Rig()
+    r.x.servo_active = True
+    r.x.fin_rad = math.radians(43.9)
+    r.tick()
+    r.x.fin_rad = math.radians(44.5)  # overshoot into the stop while driven: trip
+    assert r.tick() == ["over_travel"]
+    r.x.servo_active = False  # FAULT: valve neutral, the fin rests at the stop
+    r.x.fin_rad = math.radians(45.0)
+    r.tick(3)
+    assert r.level("over_travel") is Level.WARNING
+    assert r.sup.trip_cause() is None  # so a reset is accepted …
+    r.sup.reset()
+    r.x.servo_active = True  # … and the servo drives it back in: no new trip
+    for i in range(1, 30):  # 50°/s inward
+        r.x.fin_rad = math.radians(45.0 - 0.05 * i)
+        assert r.tick() == []
+    assert r.level("over_travel") is Level.NONE
+    r.x.fin_rad = math.radians(44.05)  # driven out again: trips
     assert r.tick() == ["over_travel"]
 
 

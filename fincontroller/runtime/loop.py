@@ -291,7 +291,7 @@ class ControlLoop:
         self.ccu_command_rad = 0.0
         self.ship_speed_kn = 0.0
         self.ccu_last_ns = -1
-        self._ccu_mode_req = 0
+        self._ccu_mode_req = -1  # -1: no CCU frame since start (the first one only primes)
         self._ccu_reset = 0
         self.setpoint_rad = 0.0
         self.command_rad = 0.0
@@ -668,7 +668,16 @@ class ControlLoop:
         return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn)
 
     def _ccu_request(self, mode_req: int, reset: int) -> None:
-        """Edge-triggered: a ModeRequest acts when its value changes, FaultReset on 0 → 1."""
+        """Edge-triggered: a ModeRequest acts when its value changes, FaultReset on 0 → 1.
+
+        The first frame since start is no change: its values only prime the detector, so a
+        request the CCU still holds from before a restart never acts by itself (whether
+        that frame arrives during INIT or after it).
+        """
+        if self._ccu_mode_req < 0:
+            self._ccu_mode_req = mode_req
+            self._ccu_reset = reset
+            return
         if mode_req != self._ccu_mode_req:
             self._ccu_mode_req = mode_req
             if 1 <= mode_req <= 4:

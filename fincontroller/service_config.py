@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from fincontroller.can.bus import BusConfig
+from fincontroller.can.codec import CONTROLLER_OUTPUTS, LOOP_INPUTS, Codec
 from fincontroller.control.config import ControllerConfig
 from fincontroller.control.fin import FinServo
 from fincontroller.controller_config import load_controller_config
@@ -324,6 +325,32 @@ def fin_servo(cfg: ServiceConfig, ccfg: ControllerConfig) -> FinServo:
         return build_fin_servo(cfg.controller.name, ccfg)
     except ValueError as exc:
         raise ConfigError(f"controller: {exc}") from exc
+
+
+def can_codec(cfg: ServiceConfig) -> Codec:
+    """The codec of ``can.dbc`` (default: the packaged DBC), checked as part of validation.
+
+    The file must parse, and every frame the loop reads or sends must be there with the
+    packaged DBC's signals in the same order (the loop's encoders pack positionally and it
+    reads signals by name); otherwise a ConfigError naming ``can.dbc``.
+    """
+    try:
+        codec = Codec(cfg.can.dbc)
+    except Exception as exc:  # cantools' parse errors, and the codec's own ValueErrors
+        raise ConfigError(f"can.dbc: {cfg.can.dbc}: {exc}") from exc
+    if cfg.can.dbc is None:
+        return codec
+    ref = Codec()
+    for name in (*LOOP_INPUTS, *CONTROLLER_OUTPUTS):
+        if name not in codec.layouts:
+            raise ConfigError(f"can.dbc: {cfg.can.dbc}: no message {name}")
+        got, want = codec.layouts[name].signal_names, ref.layouts[name].signal_names
+        if got != want:
+            raise ConfigError(
+                f"can.dbc: {cfg.can.dbc}: {name} has signals {', '.join(got)}; "
+                f"the loop needs {', '.join(want)}"
+            )
+    return codec
 
 
 def bus_config(cfg: ServiceConfig) -> BusConfig:

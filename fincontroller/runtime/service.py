@@ -70,12 +70,18 @@ def configure_logging(level: str, fmt: str) -> structlog.typing.FilteringBoundLo
 
 def main(args: argparse.Namespace) -> int:
     # -- 1. configuration: nothing is opened before it is known to be valid
-    from fincontroller.service_config import controller_config, fin_servo, load_service_config
+    from fincontroller.service_config import (
+        can_codec,
+        controller_config,
+        fin_servo,
+        load_service_config,
+    )
 
     try:
         cfg = load_service_config(args.config, args.overrides)
         ccfg = controller_config(cfg)
         servo = fin_servo(cfg, ccfg)  # the core's own checks (ESO, Riccati) are validation
+        codec = can_codec(cfg)  # so is the DBC: parsed, every frame the loop uses present
     except ConfigError as exc:
         print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -84,17 +90,20 @@ def main(args: argparse.Namespace) -> int:
         return 0
 
     log = configure_logging(cfg.service.log_level, cfg.service.log_format)
-    return Service(cfg, ccfg, log, servo=servo).run()
+    return Service(cfg, ccfg, log, servo=servo, codec=codec).run()
 
 
 class Service:
     """Owns the threads and objects of one daemon run."""
 
-    def __init__(self, cfg: Any, ccfg: Any, log: Any, *, servo: Any = None) -> None:
+    def __init__(
+        self, cfg: Any, ccfg: Any, log: Any, *, servo: Any = None, codec: Any = None
+    ) -> None:
         self.cfg = cfg
         self.ccfg = ccfg
         self.log = log
         self.servo = servo  # built during validation by main(); else built in run()
+        self.codec = codec
         self.stop = threading.Event()
         self.rt_report: list[dict[str, object]] = []
         self.loop_error: BaseException | None = None
@@ -116,7 +125,7 @@ class Service:
         cfg, log = self.cfg, self.log
         notifier = Notifier()
         try:
-            codec = Codec(cfg.can.dbc)
+            codec = self.codec or Codec(cfg.can.dbc)
             servo = self.servo or build_fin_servo(cfg.controller.name, self.ccfg)
         except Exception as exc:
             log.error("startup_failed", stage="controller", error=str(exc))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -115,6 +116,43 @@ def test_values_the_control_core_refuses_are_config_errors(
         )
         assert r.returncode == 2, (extra, r.returncode, r.stdout, r.stderr)
         assert needle in r.stderr
+        assert not (tmp_path / "ctl.sock").exists()
+
+
+@pytest.mark.parametrize(
+    ("dbc_text", "needle"),
+    [
+        ("garbage\n", "Invalid syntax"),
+        (None, "no message CcuCommand"),  # the packaged DBC without CcuCommand
+    ],
+)
+def test_a_bad_dbc_is_a_config_error_naming_can_dbc(
+    tmp_path: Path, dbc_text: str | None, needle: str
+) -> None:
+    from fincontroller.can.codec import DBC_PATH
+
+    if dbc_text is None:
+        lines = DBC_PATH.read_text().splitlines()
+        start = next(i for i, ln in enumerate(lines) if ln.startswith("BO_ 64 CcuCommand"))
+        end = next(i for i in range(start + 1, len(lines)) if not lines[i].strip())
+        other = re.compile(r"\b(BO_|SG_|VAL_) 64 ")  # comments, attributes, value tables
+        dbc_text = "\n".join(
+            ln for i, ln in enumerate(lines) if not start <= i < end and not other.search(ln)
+        )
+    dbc = tmp_path / "bad.dbc"
+    dbc.write_text(dbc_text)
+    cfg = write_config(tmp_path)
+    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
+    for extra in (["--check"], []):
+        r = subprocess.run(
+            [*cmd, "--set", f"can.dbc={dbc}", *extra],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+            timeout=60,
+        )
+        assert r.returncode == 2, (extra, r.returncode, r.stdout, r.stderr)
+        assert "configuration error: can.dbc:" in r.stderr and needle in r.stderr
         assert not (tmp_path / "ctl.sock").exists()
 
 

@@ -260,6 +260,12 @@ def validate(cfg: ServiceConfig) -> None:
                 f"modes.conventional_speed_limit[{i}].speed_kn: speeds must increase "
                 f"({pts[i].speed_kn:g} after {pts[i - 1].speed_kn:g})"
             )
+    travel = cfg.supervision.over_travel_deg
+    for key, value in _mode_limits(cfg):
+        if value >= travel:  # an accepted command would trip over_travel on arrival
+            raise ConfigError(
+                f"{key}: {value:g} must be below supervision.over_travel_deg ({travel:g})"
+            )
     if cfg.controller.config is not None and not Path(cfg.controller.config).is_file():
         raise ConfigError(f"controller.config: no such file: {cfg.controller.config}")
     if cfg.can.dbc is not None and not Path(cfg.can.dbc).is_file():
@@ -289,13 +295,8 @@ def controller_config(cfg: ServiceConfig) -> ControllerConfig:
     return ccfg
 
 
-def _check_mode_limits(cfg: ServiceConfig, ccfg: ControllerConfig) -> None:
-    """No mode may command beyond the controller's ``fin_limit_deg``.
-
-    The MPC law clips its command there while the loop's follow-up check compares the fin
-    with the mode's (larger) command: an accepted set-point would end in a follow_up trip.
-    """
-    fin_lim = ccfg.fin_limit_deg
+def _mode_limits(cfg: ServiceConfig) -> list[tuple[str, float]]:
+    """Every |fin command| limit of the modes [deg], with its dotted key."""
     m = cfg.modes
     limits = [
         ("modes.local_limit_deg", m.local_limit_deg),
@@ -305,7 +306,17 @@ def _check_mode_limits(cfg: ServiceConfig, ccfg: ControllerConfig) -> None:
         (f"modes.conventional_speed_limit[{i}].limit_deg", p.limit_deg)
         for i, p in enumerate(m.conventional_speed_limit)
     ]
-    for key, value in limits:
+    return limits
+
+
+def _check_mode_limits(cfg: ServiceConfig, ccfg: ControllerConfig) -> None:
+    """No mode may command beyond the controller's ``fin_limit_deg``.
+
+    The MPC law clips its command there while the loop's follow-up check compares the fin
+    with the mode's (larger) command: an accepted set-point would end in a follow_up trip.
+    """
+    fin_lim = ccfg.fin_limit_deg
+    for key, value in _mode_limits(cfg):
         if value > fin_lim:
             raise ConfigError(
                 f"{key}: {value:g} exceeds the controller's fin_limit_deg ({fin_lim:g})"

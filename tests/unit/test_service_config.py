@@ -114,6 +114,24 @@ def test_mode_limits_beyond_the_controller_fin_limit_are_refused(tmp_path: Path)
         controller_config(cfg)
 
 
+def test_mode_limits_at_or_beyond_over_travel_are_refused(tmp_path: Path) -> None:
+    """Else an accepted set-point would latch over_travel as the fin arrives."""
+    with pytest.raises(ConfigError, match=r"modes.local_limit_deg: 43 must be below .* \(40\)"):
+        load_service_config(
+            write(tmp_path, MINIMAL),
+            ["supervision.over_travel_deg=40", "modes.zero_speed_limit_deg=30"],
+        )
+    with pytest.raises(ConfigError, match=r"conventional_speed_limit\[0\].limit_deg: 30"):
+        load_service_config(
+            write(tmp_path, MINIMAL),
+            [
+                "supervision.over_travel_deg=30",
+                "modes.local_limit_deg=29",
+                "modes.zero_speed_limit_deg=29",
+            ],
+        )
+
+
 def test_speed_limit_interpolates_and_holds(tmp_path: Path) -> None:
     cfg = load_service_config(write(tmp_path, MINIMAL))
     pts = cfg.modes.conventional_speed_limit

@@ -108,6 +108,7 @@ def main(args: argparse.Namespace) -> int:
             pv = paper_value(controller, name, key)
             print(f"  {label + ' [' + unit + ']':<20} {_fmt(hil.get(key), nd):>9} "
                   f"{_fmt(off.metrics.get(key), nd):>9} {_fmt(pv, nd):>9}")  # fmt: skip
+        print(f"  longest plant-node stall on this host: {hil['plant_stall_max_ms']} ms")
         _plot_hil(off, hil_tr, controller, out / f"{name}.png", plot_comparison)
     print(f"\nfigures: {', '.join(str(out / f'{n}.png') for n in args.scenarios)}")
     if args.json:

@@ -56,6 +56,9 @@ class NodeSection:
     oil_temperature_c: float = bounded(45.0, min=-40.0, max=150.0)
     oil_level_pct: float = bounded(80.0, min=0.0, max=100.0)
     seed: int = 0
+    max_catchup_ticks: int = bounded(
+        3, min=1, max=1000, doc="a longer stall of this process freezes the plant's time"
+    )
 
 
 @dataclass(frozen=True)
@@ -138,7 +141,9 @@ class PlantNode:
         self.counts = {
             "valve_commands": 0, "valve_e2e_errors": 0, "valve_timeouts": 0,
             "ccu_commands": 0, "unknown_frames": 0, "late_ticks": 0, "frames_sent": 0,
+            "frozen_ms": 0,
         }  # fmt: skip
+        self.longest_freeze_ms = 0
         self._valve_timed_out = False
         self._last_fin_msg: can.Message | None = None
         self._last_swash_msg: can.Message | None = None
@@ -198,7 +203,7 @@ class PlantNode:
             st = self.plant.state
             self._trace.append(
                 (time.monotonic(), st.fin_rad, self.plant.swash_angle_rad, self.valve_a,
-                 st.p_a_pa, st.p_b_pa, self.speed_kn)
+                 st.p_a_pa, st.p_b_pa, self.speed_kn, self.plant.time_s)
             )  # fmt: skip
 
     # -- send
@@ -329,19 +334,27 @@ class PlantNode:
                 wake = start + (done + 1) * TICK_S
                 time.sleep(max(0.0, wake - time.monotonic()))
                 continue
-            n = min(due - done, 50)  # catch up after a stall, but never a huge jump
-            if n > 1:
-                self.counts["late_ticks"] += n - 1
+            # Scheduling jitter of a tick or two is caught up. A longer stall of this process is
+            # a stall of the *simulator*, not of the ship: the plant's time stands still for it
+            # (frozen_ms), instead of running on with a valve command the controller would have
+            # changed had it been fed — which a real plant's sensors would have done.
+            late = due - done
+            n = min(late, self.cfg.node.max_catchup_ticks)
+            if late > 1:
+                self.counts["late_ticks"] += late - 1
+            if late > n:
+                self.counts["frozen_ms"] += late - n
+                self.longest_freeze_ms = max(self.longest_freeze_ms, late - n)
             self.tick(n)
             done = due
             if duration is not None and self.t_s >= duration:
                 break
 
     def write_trace(self, path: str | Path) -> None:
-        arr = np.array(self._trace, dtype=float).reshape(-1, 7)
+        arr = np.array(self._trace, dtype=float).reshape(-1, 8)
         np.savez_compressed(
             path, t_mono=arr[:, 0], fin_rad=arr[:, 1], swash_rad=arr[:, 2], valve_a=arr[:, 3],
-            p_a_pa=arr[:, 4], p_b_pa=arr[:, 5], speed_kn=arr[:, 6],
+            p_a_pa=arr[:, 4], p_b_pa=arr[:, 5], speed_kn=arr[:, 6], t_sim=arr[:, 7],
             stop_contact_s=self.plant.stop_contact_s,
         )  # fmt: skip
 

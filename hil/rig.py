@@ -14,6 +14,7 @@ the same metrics as the offline simulator.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -276,19 +277,35 @@ def load_plant_trace(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
 def hil_metrics(
     sc: Scenario | str, ccu_trace: str | os.PathLike[str], plant: dict[str, np.ndarray]
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Metrics of one CCU run from the plant's ground truth, on the scenario's time axis."""
+    """Metrics of one CCU run from the plant's ground truth, on the plant's own time axis.
+
+    The plant node's time stands still while its process is stalled (hil/node.py), so the
+    CCU's wall-clock schedule is mapped onto plant time: a stall of the simulator does not
+    count against the controller, a stall of the controller (the plant runs on) does.
+    """
     sc = get_scenario(sc) if isinstance(sc, str) else sc
     with np.load(ccu_trace) as z:
-        t0 = float(z["t_mono"][0])
-        duration = float(z["t_s"][-1])
-    t = np.arange(0.0, duration, 0.001)
-    t_plant = plant["t_mono"] - t0
-    w = (t_plant >= -0.01) & (t_plant <= duration + 0.01)
-    if w.sum() < 0.5 * len(t):
+        c_wall, c_sched, c_cmd = z["t_mono"], z["t_s"], z["command_rad"]
+    t_wall, t_sim = plant["t_mono"], plant["t_sim"]
+    w = (t_wall >= c_wall[0] - 0.05) & (t_wall <= c_wall[-1] + 0.05)
+    if w.sum() < 0.5 * 1000 * (c_wall[-1] - c_wall[0]):
         raise RuntimeError(f"{sc.name}: the plant trace does not cover the CCU run")
-    fin = np.interp(t, t_plant[w], plant["fin_rad"][w])
-    swash = np.interp(t, t_plant[w], plant["swash_rad"][w])
-    tr = {"t_s": t, "fin_rad": fin, "command_rad": sc.command_rad(t), "swash_rad": swash}
+
+    def sim_at(tw: Any) -> Any:  # wall clock → plant time, relative to the run's start
+        return np.interp(tw, t_wall[w], t_sim[w]) - np.interp(c_wall[0], t_wall[w], t_sim[w])
+
+    c_at = sim_at(c_wall)  # when each command reached the plant's timeline
+    t = np.arange(0.0, float(c_at[-1]), 0.001)
+    t_rel = t_sim[w] - np.interp(c_wall[0], t_wall[w], t_sim[w])
+    fin = np.interp(t, t_rel, plant["fin_rad"][w])
+    swash = np.interp(t, t_rel, plant["swash_rad"][w])
+    idx = np.clip(np.searchsorted(c_at, t, side="right") - 1, 0, len(c_cmd) - 1)
+    tr = {"t_s": t, "fin_rad": fin, "command_rad": c_cmd[idx], "swash_rad": swash}
+    # the scenario's step times, as the plant saw them
+    steps = tuple(
+        dataclasses.replace(st, t_s=float(np.interp(st.t_s, c_sched, c_at))) for st in sc.steps
+    )
+    shifted = dataclasses.replace(sc, steps=steps)
     extremes = {
         "max_abs_fin_rad": float(np.max(np.abs(plant["fin_rad"][w]))),
         "max_abs_swash_rad": float(np.max(np.abs(plant["swash_rad"][w]))),
@@ -296,5 +313,7 @@ def hil_metrics(
         "stop_contact_s": 0.001
         * float(np.count_nonzero(np.abs(plant["fin_rad"][w]) > math.radians(45.0))),
     }
-    m = scenario_metrics(sc, tr, load_plant_params(), extremes)
+    m = scenario_metrics(shifted, tr, load_plant_params(), extremes)
+    # the longest time the plant node itself did not run (its time stood still meanwhile)
+    m["plant_stall_max_ms"] = round(1e3 * float(np.max(np.diff(t_wall[w]))), 1)
     return m, tr

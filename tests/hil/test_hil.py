@@ -241,23 +241,35 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     assert bad_for_daemon <= counted <= bad_for_daemon + uncertain
 
 
+def _median_p99(rig, seconds: float) -> float:
+    """Median of the daemon's 1 s-window lateness p99 over ``seconds`` (one VM stall in a
+    window decides its p99; the median of several windows shows the loop)."""
+    import statistics
+
+    samples = []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        time.sleep(1.0)
+        samples.append(rig.status()["loop"]["lateness_p99_us"])
+    return statistics.median(samples)
+
+
 def test_flood_of_unrelated_frames_keeps_loop_timing(session):
     rig = session.rig
     session.local_setpoint(10.0)
     rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 10.0) < 0.5, 5.0)
-    time.sleep(2.0)
-    quiet = rig.status()["loop"]["lateness_p99_us"]
+    quiet = _median_p99(rig, 5.0)
     session.inject("flood=5000")
-    time.sleep(3.0)
-    flooded = rig.status()["loop"]
+    time.sleep(1.0)
+    flooded = _median_p99(rig, 5.0)
     session.inject()
-    print(f"lateness p99: quiet {quiet} µs, flooded {flooded['lateness_p99_us']} µs")
+    print(f"lateness p99 (median of 1 s windows): quiet {quiet} µs, flooded {flooded} µs")
     st = rig.status()
     assert st["mode"] == "LOCAL" and set(st["faults"]) <= TIMING_WARNINGS, st["faults"]
     # The service target is p99 ≤ 300 µs (docs/benchmarks.md). The acceptance filter keeps the
     # flood off the loop; where this VM's host stalls already push the quiet p99 past the
     # target, the flood must at least not add more than 100 µs to it.
-    assert flooded["lateness_p99_us"] <= max(300.0, quiet + 100.0)
+    assert flooded <= max(300.0, quiet + 100.0)
 
 
 def test_plant_killed_and_restarted(session):

@@ -73,6 +73,11 @@ class HilRig:
         daemon_set: Sequence[str] = (),
         realtime: bool = True,
     ) -> None:
+        if transport == "virtual":
+            raise ValueError(
+                "transport 'virtual' is in-process only and cannot reach the daemon's own "
+                "process; use serial (ptys, any kernel) or socketcan (vcan0)"
+            )
         if transport not in TRANSPORTS:
             raise ValueError(f"transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
         if transport == "socketcan" and not vcan_available():

@@ -42,6 +42,7 @@ class Limits:
     fin_sample_period_s: float = 0.001  # floor of the dt used for the rate check
     out_of_range_consecutive: int = 3
     over_travel_rad: float = math.radians(44.0)
+    over_travel_band_rad: float = math.radians(0.1)  # noise band of a recovery from beyond
     follow_up_band_rad: float = math.radians(3.0)
     follow_up_warning_s: float = 1.0
     follow_up_trip_s: float = 3.0
@@ -191,7 +192,7 @@ class Supervisor:
         self._follow_trip_ns = _ns(limits.follow_up_trip_s)
         self._bus_trip_ns = _ns(limits.bus_trip_s)
         self._prev_fin = math.nan
-        self._travel_prev = 0.0
+        self._travel_min = math.inf  # innermost |fin| of a recovery from beyond the limit
         self._prev_fin_ns = -1
         self._range_in_row = 0
         self._follow_since = -1
@@ -298,15 +299,23 @@ class Supervisor:
             # Resting beyond it with the servo off (after the trip, or pushed there) is a
             # warning, so that a reset is possible and the servo can bring the fin back in —
             # as a steering gear's limit cuts the outward drive only.
+            # "Further out" during such a recovery is judged against the innermost angle
+            # seen since it began, with a band for sensor noise and vibration at the stop
+            # (sample to sample, one noisy sample re-tripped at once).
             mag = abs(fin)
-            outward = mag > self._travel_prev
-            self._travel_prev = mag
             if mag <= lim.over_travel_rad:
+                self._travel_min = math.inf  # inside: the next crossing is no recovery
                 set_(self._travel, Level.NONE, now)
-            elif x.servo_active and outward:
-                set_(self._travel, Level.TRIP, now)
-            else:
+            elif not x.servo_active:
+                self._travel_min = mag  # at rest beyond the limit: a servo start recovers
                 set_(self._travel, Level.WARNING, now)
+            elif self._travel_min == math.inf:  # driven out across the limit
+                set_(self._travel, Level.TRIP, now)
+            else:  # recovering: a trip only if driven further out than the band
+                if mag < self._travel_min:
+                    self._travel_min = mag
+                outward = mag > self._travel_min + lim.over_travel_band_rad
+                set_(self._travel, Level.TRIP if outward else Level.WARNING, now)
 
         if x.servo_active and math.isfinite(fin):
             if abs(x.command_rad - fin) > lim.follow_up_band_rad:

@@ -184,6 +184,42 @@ def test_over_travel_at_rest_beyond_the_limit_lets_a_reset_bring_it_back() -> No
     assert r.tick() == ["over_travel"]
 
 
+def test_over_travel_recovery_tolerates_sensor_noise_at_the_stop() -> None:
+    """After the reset the fin is still at rest at the stop for a few ms: noise is no trip.
+
+    Judged sample to sample, one noisy sample a quantum further out re-tripped at once,
+    which brought back the deadlock in FAULT that the recovery exists to avoid.
+    """
+    import random
+
+    r = Rig()
+    r.x.servo_active = True
+    r.x.fin_rad = math.radians(43.9)
+    r.tick()
+    r.x.fin_rad = math.radians(44.5)
+    assert r.tick() == ["over_travel"]
+    r.x.servo_active = False
+    r.x.fin_rad = math.radians(45.0)
+    r.tick(3)
+    r.sup.reset()
+    r.x.servo_active = True
+    rng = random.Random(1)
+    for _ in range(40):  # at rest, ±0.004° of noise (two DBC quanta)
+        r.x.fin_rad = math.radians(45.0 + rng.gauss(0.0, 0.004))
+        assert r.tick() == []
+    for i in range(1, 30):  # then driven back in
+        r.x.fin_rad = math.radians(45.0 - 0.05 * i)
+        assert r.tick() == []
+    assert r.level("over_travel") is Level.NONE
+    # but driven further out during the recovery, beyond the band, it trips
+    r.x.servo_active = False
+    r.x.fin_rad = math.radians(45.0)
+    r.tick()
+    r.x.servo_active = True
+    r.x.fin_rad = math.radians(45.0) + LIM.over_travel_band_rad + math.radians(0.01)
+    assert r.tick() == ["over_travel"]
+
+
 def test_follow_up_warning_then_trip_only_when_active() -> None:
     r = Rig()
     r.x.command_rad = math.radians(10.0)

@@ -128,9 +128,12 @@ class EsoMpcLaw:
         self._sp = u0 * self._inv_c_prev
         self._d_prev = self.eso.d
         sv = self.solver
-        sv.fallbacks = sv.failures_in_row = sv.solves = 0
+        sv.failures_in_row = 0  # the streak restarts; the fallback count stays cumulative
         self.telemetry = FinLoopTelemetry(
-            planned_reference_rad=x1, swash_setpoint_rad=u0, disturbance_estimate=self.eso.d
+            planned_reference_rad=x1,
+            swash_setpoint_rad=u0,
+            disturbance_estimate=self.eso.d,
+            qp_fallbacks=sv.fallbacks,
         )
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:

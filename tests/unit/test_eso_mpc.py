@@ -58,6 +58,20 @@ def test_step_on_the_nominal_model_without_overshoot_and_within_limits(cfg):
     assert t.qp_fallbacks == 0 and t.qp_failures_in_row == 0
 
 
+def test_fallback_count_stays_cumulative_across_a_reset(cfg):
+    """ControllerDiagnostics.QpFallbackCount is a cumulative count (docs/can.md): a reset
+    (every entry into an active mode) clears the streak, not the count."""
+    law = build_eso_mpc(cfg)
+    law.reset(0.1, 0.05)
+    for _ in range(3):
+        law.step(0.2, math.nan, 0.05)
+    assert law.telemetry.qp_fallbacks == 3 and law.telemetry.qp_failures_in_row == 3
+    law.reset(0.1, 0.05)
+    assert law.telemetry.qp_fallbacks == 3 and law.telemetry.qp_failures_in_row == 0
+    law.step(0.2, 0.1, 0.05)
+    assert law.telemetry.qp_fallbacks == 3 and law.telemetry.qp_failures_in_row == 0
+
+
 def test_rejects_a_constant_load_disturbance(cfg):
     law = build_eso_mpc(cfg)
     fin, _ = nominal_loop(

@@ -312,7 +312,8 @@ class ControlLoop:
         self._qp_iter_max = 0
         self.servo_errors = 0  # exceptions raised by the fin servo (each one a trip)
         self.tick_errors = 0  # exceptions anywhere else in a tick (each one latches FAULT)
-        self._last_error_tick = -2
+        self._last_error_log_tick = -1
+        self._hz = cfg.loop.rate_hz
         self._servo_running = False
         self._safe_swash = cfg.supervision.safe_state == "swash_zero"
         self._safe_running = False
@@ -398,7 +399,8 @@ class ControlLoop:
         """Last resort for an exception anywhere in a tick: valve neutral, latch FAULT.
 
         The tick is abandoned where it raised; a second neutral frame in the same tick is
-        harmless. Only the first error of a streak is logged (every one is counted).
+        harmless. Every one is counted; at most one per second is logged (with the count),
+        so an error that recurs every few ticks cannot flood the journal.
         """
         self.tick_errors += 1
         self.valve_a = 0.0
@@ -407,12 +409,17 @@ class ControlLoop:
         was = self.modes.mode
         self.modes.trip()
         self.bus.send(self._valve.pack(0, 0.0))
-        if self._last_error_tick != self.ticks - 1:
+        if self._last_error_log_tick < 0 or self.ticks - self._last_error_log_tick >= self._hz:
+            self._last_error_log_tick = self.ticks
             self.log.put(
                 "tick_error",
-                {"error": f"{type(exc).__name__}: {exc}", "from": was.name, "mode": "FAULT"},
+                {
+                    "error": f"{type(exc).__name__}: {exc}",
+                    "from": was.name,
+                    "mode": "FAULT",
+                    "tick_errors": self.tick_errors,
+                },
             )
-        self._last_error_tick = self.ticks
 
     def shutdown(self) -> None:
         """Valve to neutral, final status frames and snapshot (on stop and on any exit)."""

@@ -255,7 +255,17 @@ def test_exception_anywhere_in_a_tick_is_neutral_and_fault_not_a_dead_loop() -> 
     r.flush()
     assert r.mode is Mode.FAULT and all(v == (0, 0.0) for v in r.valve[-100:])
     assert r.loop.tick_errors == 3 and r.status()["loop"]["tick_errors"] == 3
-    assert [e for e, _ in r.events].count("tick_error") == 1  # one per streak
+    assert [e for e, _ in r.events].count("tick_error") == 1  # at most one a second
+    r.bus.raise_ticks = 0
+    for _ in range(25):  # an error every 10th tick for 0.25 s: counted, not logged each time
+        r.bus.raise_ticks = 1
+        r.tick(10)
+    assert r.loop.tick_errors == 28
+    assert [e for e, _ in r.events].count("tick_error") == 1
+    r.tick(1000)
+    r.bus.raise_ticks = 1
+    r.tick()
+    assert [f["tick_errors"] for e, f in r.events if e == "tick_error"] == [1, 29]
     assert r.request("reset").accepted
     active_rig(r)
     r.close()

@@ -28,6 +28,7 @@ class FinLoopTelemetry:
     qp_skipped: bool = False
     qp_fallbacks: int = 0
     qp_failures_in_row: int = 0
+    estimator_resets: int = 0  # cumulative: the observer restarted on a non-finite estimate
 
 
 @runtime_checkable

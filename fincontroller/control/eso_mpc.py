@@ -99,6 +99,7 @@ class EsoMpcLaw:
         self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
         self._inv_c_prev = 1.0
         self.eso_input_measured = eso_input_measured
+        self._estimator_resets = 0
 
     def _swash_ref(self, j: int) -> float:
         """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
@@ -134,6 +135,7 @@ class EsoMpcLaw:
             swash_setpoint_rad=u0,
             disturbance_estimate=self.eso.d,
             qp_fallbacks=sv.fallbacks,
+            estimator_resets=self._estimator_resets,
         )
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
@@ -196,9 +198,13 @@ class EsoMpcLaw:
         eso.correct(fin_angle_rad)
         x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
         if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(x3) and math.isfinite(d)):
-            eso.reset(fin_angle_rad, u_app)
+            # restart the observer at the measurement, d̂ balancing the applied swashplate in
+            # the model's (rate-equivalent) input units, as in reset(); counted
+            eso.reset(fin_angle_rad, u_app * inv_c)
             x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
             self._d_prev = d
+            self._estimator_resets += 1
+            tel.estimator_resets = self._estimator_resets
         # 3. incremental state and reference (eq. 20, 26)
         ts = self.ts_s
         xp2 = self._xp2

@@ -311,6 +311,7 @@ class ControlLoop:
         self.e2e_total = 0
         self._qp_iter_max = 0
         self.servo_errors = 0  # exceptions raised by the fin servo (each one a trip)
+        self._estimator_resets_seen = 0
         self.tick_errors = 0  # exceptions anywhere else in a tick (each one latches FAULT)
         self._last_error_log_tick = -1
         self._hz = cfg.loop.rate_hz
@@ -518,9 +519,11 @@ class ControlLoop:
                     and math.isfinite(servo.swash_setpoint_rad)
                     and math.isfinite(tel.planned_reference_rad)
                     and math.isfinite(tel.disturbance_estimate)
+                    and tel.estimator_resets <= self._estimator_resets_seen
                 )
             )
         )
+        self._estimator_resets_seen = tel.estimator_resets  # the law recovered; still a NaN
         x.bus_healthy = self.bus.healthy
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)

@@ -72,6 +72,23 @@ def test_fallback_count_stays_cumulative_across_a_reset(cfg):
     assert law.telemetry.qp_fallbacks == 3 and law.telemetry.qp_failures_in_row == 0
 
 
+def test_a_diverged_observer_is_reset_and_counted(cfg):
+    """The ESO restart on a non-finite estimate is a fallback too: counted, cumulatively."""
+    law = build_eso_mpc(cfg)
+    law.reset(0.1, 0.05)
+    law.step(0.1, 0.1, 0.05)
+    assert law.telemetry.estimator_resets == 0
+    law.eso.x3 = math.inf  # what an overflow would leave behind
+    u = law.step(0.1, 0.1, 0.05)
+    assert math.isfinite(u) and math.isfinite(law.telemetry.disturbance_estimate)
+    assert law.telemetry.estimator_resets == 1
+    # restarted like reset(): d̂ balances the swashplate in rate-equivalent units (α_s/cos α)
+    c = math.cos(0.1) if cfg.model.kinematic_compensation else 1.0
+    assert law.telemetry.disturbance_estimate == pytest.approx(-law.eso.b * 0.05 / c)
+    law.reset(0.1, 0.05)
+    assert law.telemetry.estimator_resets == 1
+
+
 def test_rejects_a_constant_load_disturbance(cfg):
     law = build_eso_mpc(cfg)
     fin, _ = nominal_loop(

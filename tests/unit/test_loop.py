@@ -338,6 +338,17 @@ def test_non_finite_planned_reference_trips_and_never_kills_the_loop() -> None:
     r.close()
 
 
+def test_an_observer_reset_in_the_law_is_a_non_finite_trip() -> None:
+    """The law recovers from a non-finite estimate by itself; the loop still trips on it."""
+    r, law = stub_rig()
+    active_rig(r)
+    law.telemetry.estimator_resets += 1  # as EsoMpcLaw does when its ESO went non-finite
+    trip_and_check(r, "non_finite", 10)
+    assert r.request("reset").accepted
+    active_rig(r)  # the count does not move any more: no new trip
+    r.close()
+
+
 class RaisingLaw(StubLaw):
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
         if self.failures:

@@ -17,6 +17,25 @@ from hil.canhub import SerialCanHub
 pytestmark = pytest.mark.hil
 
 
+def _send_frames(codec: Codec, channel: str) -> tuple[list[float], int]:
+    """50 fin-angle and valve frames; send() can report a tty timeout for a frame that still
+    left (measured), so only the frames it confirmed are required in the log."""
+    bus = ManagedBus(BusConfig(interface="serial", channel=channel))
+    try:
+        time.sleep(1.0)  # the logger's interpreter starts, the hub sees its port
+        fin = codec.encoder("FinAngleSensor")
+        valve = codec.encoder("ValveCommand")
+        angles, valves = [], 0
+        for k in range(50):
+            if bus.send(fin.pack(0.5 * k)):
+                angles.append(0.5 * k)
+            valves += bus.send(valve.pack(1.0, -2.5))
+            time.sleep(0.004)
+        return angles, valves
+    finally:
+        bus.close()
+
+
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
 def test_recorded_log_decodes_with_the_dbc(tmp_path, suffix):
     codec = Codec()
@@ -27,22 +46,15 @@ def test_recorded_log_decodes_with_the_dbc(tmp_path, suffix):
              "--set", f"can.channel={hub.links[1]}"],
             stderr=subprocess.PIPE,
         )  # fmt: skip
-        bus = ManagedBus(BusConfig(interface="serial", channel=hub.links[0]))
-        time.sleep(1.0)  # the logger's interpreter starts, the hub sees its port
-        fin = codec.encoder("FinAngleSensor")
-        valve = codec.encoder("ValveCommand")
-        # send() can report a tty timeout for a frame that still left (measured); only the
-        # frames it confirmed are required in the log, and nothing else may appear there
-        confirmed_angles, confirmed_valves = [], 0
-        for k in range(50):
-            if bus.send(fin.pack(0.5 * k)):
-                confirmed_angles.append(0.5 * k)
-            confirmed_valves += bus.send(valve.pack(1.0, -2.5))
-            time.sleep(0.004)
-        time.sleep(0.5)
-        logger.send_signal(signal.SIGINT)
-        assert logger.wait(10) == 0, logger.stderr.read().decode()
-        bus.close()
+        try:
+            confirmed_angles, confirmed_valves = _send_frames(codec, hub.links[0])
+            time.sleep(0.5)
+            logger.send_signal(signal.SIGINT)
+            assert logger.wait(10) == 0, logger.stderr.read().decode()
+        finally:
+            if logger.poll() is None:
+                logger.kill()
+                logger.wait()
     reader = can.ASCReader(out) if suffix == ".asc" else can.BLFReader(out)
     angles, currents = [], []
     for msg in reader:

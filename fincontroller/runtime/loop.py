@@ -701,7 +701,12 @@ class ControlLoop:
 
     def _reset(self, source: Source) -> Decision:
         was = self.modes.mode
-        d = self.modes.reset(source, self.sup.trip_cause())
+        cause = self.sup.trip_cause()
+        x = self.x
+        if cause is None and (x.fin_last_ns < 0 or x.swash_last_ns < 0 or x.hpu_last_ns < 0):
+            # a trip during INIT: STANDBY (and active modes) only after INIT's own check
+            cause = "no valid fin, swashplate and HPU data since start"
+        d = self.modes.reset(source, cause)
         if d.accepted and was is Mode.FAULT:
             self.sup.reset()
         self._log_decision(f"{source.value}_reset", d, "STANDBY", was)

@@ -82,6 +82,22 @@ def test_sensor_missing_after_grace_is_a_fault(rig: Rig) -> None:
     assert 999 + n <= 1001  # tick k is at k ms after start; the grace ends at 1000 ms
 
 
+def test_a_trip_in_init_is_not_reset_before_every_sensor_was_seen(rig: Rig) -> None:
+    """Else a reset inside the start-up grace left INIT's check behind: an active mode ran
+    the servo on a fin angle never received (the 0.0 placeholder)."""
+    rig.script.send_fin = False
+    rig.script.corrupt_crc = {"SwashAngleSensor": 3}
+    rig.tick(5)
+    assert rig.mode is Mode.FAULT  # swash_sensor_e2e, still inside the grace period
+    rig.tick(5)  # good swash frames again: no trip condition present
+    assert rig.loop.sup.trip_cause() is None
+    r = rig.request("reset")
+    assert not r.accepted and "since start" in r.reason and rig.mode is Mode.FAULT
+    rig.script.send_fin = True
+    rig.tick(2)
+    assert rig.request("reset").accepted and rig.mode is Mode.STANDBY
+
+
 def test_grace_is_configurable() -> None:
     r = Rig(["supervision.startup_grace_s=0.2"])
     r.script.send_swash = False

@@ -206,6 +206,11 @@ class Service:
         except BaseException as exc:  # the loop must never die silently
             self.loop_error = exc
             loop.log.put("loop_crashed", {"error": f"{type(exc).__name__}: {exc}"})
+            if not loop.stopping:  # died before run() (warm-up, real-time settings)
+                try:
+                    loop.shutdown()  # valve neutral, final status
+                except Exception as exc2:
+                    loop.log.put("shutdown_failed", {"error": f"{type(exc2).__name__}: {exc2}"})
         finally:
             self.stop.set()
 

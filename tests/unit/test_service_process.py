@@ -242,6 +242,54 @@ def test_unusable_socket_path_exits_1_with_a_logged_reason(tmp_path: Path) -> No
     assert line["stage"] == "socket" and "missing-dir" in line["socket"]
 
 
+def test_a_crash_before_the_first_tick_still_sends_the_valve_neutral() -> None:
+    """In-process: the loop thread dies in warm-up (a law that raises): neutral frames go out.
+
+    Before, only a crash inside run() reached shutdown(); a crash in warm-up or the real-time
+    settings sent nothing, leaving whatever a previous instance had commanded.
+    """
+    import structlog
+
+    from fincontroller.control.base import FinLoopTelemetry
+    from fincontroller.control.fin import FinServo
+    from fincontroller.control.registry import swash_pd_from_config
+    from fincontroller.runtime.service import Service
+    from fincontroller.service_config import controller_config
+
+    try:
+        from tests.unit.loop_rig import Rig
+    except ModuleNotFoundError:
+        from loop_rig import Rig  # type: ignore[no-redef]
+
+    class Exploding:
+        name = "exploding"
+
+        def __init__(self, ts_s: float) -> None:
+            self.ts_s = ts_s
+            self.telemetry = FinLoopTelemetry()
+
+        def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+            pass
+
+        def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+            raise RuntimeError("first use exploded")
+
+    base = Rig()
+    ccfg = controller_config(base.cfg)
+    base.close()
+    rig = Rig(servo=FinServo(Exploding(ccfg.fin_loop_period_s), swash_pd_from_config(ccfg)))
+    svc = Service(rig.cfg, ccfg, structlog.get_logger("test"))
+    svc.loop = rig.loop
+    svc._rt_main()
+    assert isinstance(svc.loop_error, RuntimeError) and svc.stop.is_set()
+    rig.flush()
+    assert rig.valve and all(v == (0, 0.0) for v in rig.valve)
+    events: list[str] = []
+    rig.loop.log.drain(lambda e, f: events.append(e))
+    assert "loop_crashed" in events and "loop_stopped" in events
+    rig.close()
+
+
 def test_watchdog_is_fed_only_while_the_loop_ticks(tmp_path: Path) -> None:
     """In-process: the service's supervision thread stops WATCHDOG=1 when the loop stalls."""
     import threading

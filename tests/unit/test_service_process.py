@@ -277,7 +277,8 @@ def test_a_crash_before_the_first_tick_still_sends_the_valve_neutral() -> None:
     base = Rig()
     ccfg = controller_config(base.cfg)
     base.close()
-    rig = Rig(servo=FinServo(Exploding(ccfg.fin_loop_period_s), swash_pd_from_config(ccfg)))
+    servo = FinServo(Exploding(ccfg.fin_loop_period_s), swash_pd_from_config(ccfg))
+    rig = Rig(["realtime.gc_freeze=false"], servo=servo)  # no gc.freeze() in pytest's process
     svc = Service(rig.cfg, ccfg, structlog.get_logger("test"))
     svc.loop = rig.loop
     svc._rt_main()

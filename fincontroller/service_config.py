@@ -57,6 +57,9 @@ class LoopSection:
     spin_us: int = bounded(150, min=0, max=5000, doc="busy-wait before each deadline")
 
 
+MAX_CPUS = 1024  # CPU_SETSIZE of glibc: sched_setaffinity refuses larger numbers
+
+
 @dataclass(frozen=True)
 class RealtimeSection:
     sched_fifo_priority: int | None = bounded(None, min=1, max=99)
@@ -232,8 +235,10 @@ def validate(cfg: ServiceConfig) -> None:
         )
     if cfg.realtime.cpu_affinity is not None:
         for i, cpu in enumerate(cfg.realtime.cpu_affinity):
-            if cpu < 0:
-                raise ConfigError(f"realtime.cpu_affinity[{i}]: {cpu} is not a CPU number")
+            if not 0 <= cpu < MAX_CPUS:
+                raise ConfigError(
+                    f"realtime.cpu_affinity[{i}]: {cpu} is not a CPU number (0..{MAX_CPUS - 1})"
+                )
     fu = cfg.supervision.follow_up
     if fu.trip_s < fu.warning_s:
         raise ConfigError(

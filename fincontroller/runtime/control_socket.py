@@ -64,8 +64,12 @@ class Dispatcher:
                 deg = doc.get("deg")
                 if isinstance(deg, bool) or not isinstance(deg, (int, float)):
                     return _err(f"setpoint needs a number of degrees, got {deg!r}")
-                if not math.isfinite(deg):
-                    return _err("setpoint must be finite")
+                try:
+                    finite = math.isfinite(deg)
+                except OverflowError:  # an integer too large for a float
+                    finite = False
+                if not finite:
+                    return _err("setpoint must be a finite number of degrees")
                 return self._submit(Request("setpoint", math.radians(deg)))
             if cmd == "reset":
                 return self._submit(Request("reset"))

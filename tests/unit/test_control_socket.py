@@ -90,6 +90,7 @@ def test_mode_changes_and_refusals(live: LiveRig) -> None:
         ({"cmd": "authority", "authority": "bridge"}, "local or remote"),
         ({"cmd": "setpoint", "deg": "ten"}, "number of degrees"),
         ({"cmd": "setpoint", "deg": True}, "number of degrees"),
+        ({"cmd": "setpoint", "deg": 10**400}, "finite number of degrees"),
     ],
 )
 def test_bad_requests(live: LiveRig, doc: object, needle: str) -> None:

@@ -64,6 +64,7 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         (MINIMAL, ["service.nonsense=1"], "service.nonsense: unknown key"),
         (MINIMAL + "bogus: 1\n", [], "bogus: unknown key"),
         (MINIMAL, ["realtime.cpu_affinity=[-1]"], "realtime.cpu_affinity[0]"),
+        (MINIMAL, ["realtime.cpu_affinity=[0, 100000000000000000000]"], "realtime.cpu_affinity[1]"),
         (
             MINIMAL
             + "modes:\n  conventional_speed_limit:\n"

@@ -106,8 +106,9 @@ class HilRig:
         return [f"can.interface={self.transport}", f"can.channel={self.channel(node)}"]
 
     def start_bus(self, ports: int = PORTS, wait_s: float = 5.0) -> None:
-        """The serial hub in a process of its own, real-time just below the daemon (the hub's
-        per-frame work stands for a CAN controller's hardware and must not outrank the loop)."""
+        """The serial hub in a process of its own, at the highest real-time priority: a node
+        whose pty the hub does not drain blocks in its write (measured: plant stalls of
+        ~200 ms with the hub below the daemon)."""
         if self.transport != "serial":
             return
         argv = [sys.executable, "-m", "hil.canhub", "--ports", str(ports),
@@ -116,7 +117,7 @@ class HilRig:
         for port, names in ACCEPT.items():
             ids = ",".join(hex(i) for i in Codec().frame_ids(names))
             argv += ["--filter", f"{port}={ids}"]
-        self.hub = self._spawn("hub", argv, fifo=35)
+        self.hub = self._spawn("hub", argv, fifo=50)
         deadline = time.monotonic() + wait_s
         while not all(Path(self.channel(i)).exists() for i in range(ports)):
             if time.monotonic() > deadline or self.hub.poll() is not None:

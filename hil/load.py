@@ -75,7 +75,5 @@ class FinLoad:
             - self._unbalance_nm * math.cos(alpha)
             - self.viscous_nms_per_rad * omega
         )
-        w = omega / self._w_s
-        mu = self._mu_c + (self._mu_s - self._mu_c) * math.exp(-w * w)
-        fric = self._r * mu * self._load_factor * math.hypot(lift, self._net_weight_n)
+        fric = self._r * self.friction_coefficient(omega) * self.bearing_normal_load_n(lift)
         return m, fric

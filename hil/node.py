@@ -230,7 +230,7 @@ class PlantNode:
             q.clear()
         jump = f.get(f"{which}_counter_jump")
         if jump is not None:
-            enc._counter = (enc._counter + int(jump or 5) - 1) & 0xF
+            enc.skip(int(jump or 5) - 1)
         msg = enc.pack(math.degrees(value))
         if f"{which}_bad_crc" in f:
             msg.data[0] ^= 0x5A

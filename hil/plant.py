@@ -146,6 +146,9 @@ class FinEhssPlant:
         """α_s = atan(y_s / R_s) (eq. 5)."""
         return math.atan(self.state.swash_pos_m / self._r_s)
 
+    # The methods below are the sub-models in readable form; advance() inlines the same
+    # formulas for speed, and tests/unit/test_plant.py checks both (by hand against these,
+    # dynamically against advance()).
     def pump_flow_m3_s(self, swash_angle_rad: float) -> float:
         """Geometric pump flow n_p K_p1 α_s (eq. 9)."""
         return self._q_per_rad * swash_angle_rad

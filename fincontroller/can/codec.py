@@ -371,6 +371,10 @@ class FrameEncoder:
     def signal_names(self) -> tuple[str, ...]:
         return self.layout.signal_names
 
+    def skip(self, frames: int) -> None:
+        """Advance the alive counter as if ``frames`` frames had been sent (fault injection)."""
+        self._counter = (self._counter + frames) & 0xF
+
     def encode(self, signals: Mapping[str, float], *, strict: bool = True) -> can.Message:
         """As :meth:`Codec.encode`, with this encoder's own counter."""
         data = _pack(self.layout, signals, self._counter, strict)

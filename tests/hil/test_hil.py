@@ -240,19 +240,20 @@ def test_flood_of_unrelated_frames_keeps_loop_timing(session):
     q_late = statistics.median(s[0] for s in quiet)
     f_late = statistics.median(s[0] for s in flooded)
     q_work = statistics.median(s[1] for s in quiet)
-    f_work = statistics.median(s[1] for s in flooded)
+    # each flooded window against the quiet window just before it: the machine's slow drift
+    # cancels in the pair
+    added = statistics.median(f[1] - q[1] for q, f in zip(quiet, flooded, strict=True))
     print(f"flood {rate:.0f}/s; medians of 1 s windows — lateness p99 quiet {q_late} µs, "
-          f"flooded {f_late} µs; tick work p99 quiet {q_work} µs, flooded {f_work} µs; "
-          f"windows quiet {quiet} flooded {flooded}")  # fmt: skip
+          f"flooded {f_late} µs; tick work p99 quiet {q_work} µs, added by the flood {added} µs;"
+          f" windows quiet {quiet} flooded {flooded}")  # fmt: skip
     st = rig.status()
     assert rate > 4000
     assert st["mode"] == "LOCAL" and set(st["faults"]) <= TIMING_WARNINGS, st["faults"]
     # The service target is lateness p99 ≤ 300 µs (docs/benchmarks.md). On this VM a quiet
     # window's lateness p99 alone ranges from 0.2 to 6 ms (host stalls, docs/hil.md), so the
     # flood is judged by what it could change: the work inside a tick. The acceptance filter
-    # keeps the frames off the loop, so the tick's work must stay within the target or within
-    # 100 µs of the quiet figure.
-    assert f_work <= max(300.0, q_work + 100.0)
+    # keeps the frames off the loop, so the flood must not add more than 100 µs to it.
+    assert added <= 100.0
 
 
 def test_plant_killed_and_restarted(session):

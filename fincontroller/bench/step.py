@@ -6,12 +6,14 @@ then replayed: every fin-loop step feeds the recorded measurements to a fresh la
 times ``law.step`` + ``pd.step`` (wall clock, ``fin_step_us``; and the thread's CPU time,
 ``fin_step_cpu_us``, which a descheduled thread does not accumulate — on a shared machine the
 difference is the scheduler, not the code). Each QP the law hands its backend is also solved by
-an independent exact solver (quadprog, cold), and the largest difference of η is reported.
+an independent exact solver (quadprog, cold) in the paper's unreduced form (2N variables,
+eq. 24), and the largest difference of η is reported.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import time
@@ -82,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
         cmd, fin, swm = _record_nominal(cfg)
     law = build_eso_mpc(cfg)
     pd = swash_pd_from_config(cfg)
-    ref = QuadprogReference(law.mpc.H, law.mpc.L)
+    ref = QuadprogReference(law.mpc.H_eta, law.mpc.L_eta)  # the paper's unreduced QP
     be = law.solver.backend
     inner = be.solve
     qp_ns: list[int] = []
@@ -100,18 +102,24 @@ def main(args: argparse.Namespace) -> int:
     iters: list[int] = []
     skipped = 0
     fallbacks = 0
-    max_diff = 0.0
     n_rec = len(cmd)
+    cmd_l, fin_l, swm_l = cmd.tolist(), fin.tolist(), swm.tolist()
+    mpc = law.mpc
+    # The reference solves after the timed loop, on copies of each step's QP: solving it in
+    # between would time the step after a quadprog call (its caches), not the step.
+    qps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     perf = time.perf_counter_ns
+    gc.collect()
+    gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
     for k in range(args.steps):
         i = k % n_rec
         if i == 0:
-            law.reset(fin[0], swm[0])
+            law.reset(fin_l[0], swm_l[0])
             pd.reset(0.0)
         c0 = cpu()
         t0 = perf()
-        sp = law.step(float(cmd[i]), float(fin[i]), float(swm[i]))
-        pd.step(sp, float(swm[i]))
+        sp = law.step(cmd_l[i], fin_l[i], swm_l[i])
+        pd.step(sp, swm_l[i])
         step_ns[k] = perf() - t0
         cpu_ns[k] = cpu() - c0
         sv = law.solver
@@ -120,8 +128,13 @@ def main(args: argparse.Namespace) -> int:
         else:
             iters.append(sv.iterations)
             fallbacks += int(sv.last_fallback)
-        if ref.solve(law.mpc.g, law.mpc.lb, law.mpc.ub):
-            max_diff = max(max_diff, float(np.max(np.abs(sv.eta - ref.x))))
+        lo, hi = mpc.bounds()
+        qps.append((mpc.g.copy(), lo.copy(), hi.copy(), sv.eta.copy()))
+    gc.unfreeze()
+    max_diff = 0.0
+    for g, lo, hi, sigma in qps:
+        if ref.solve(*mpc.eta_problem_of(g, lo, hi)):
+            max_diff = max(max_diff, float(np.max(np.abs(mpc.eta_of(sigma) - ref.x))))
         else:
             max_diff = math.inf
     us = step_ns / 1e3

@@ -99,6 +99,7 @@ class QpConfig:
     max_iter: int = bounded(200, min=1, max=100000)
     max_iter_in: int = bounded(200, min=1, max=100000)
     mu_in: float = bounded(1e-2, min=1e-9, max=1.0)
+    refinement_steps: int = bounded(2, min=0, max=100, doc="ProxQP iterative refinement")
     feasibility_tol: float = bounded(1e-7, min=0.0, max=1e-2)
 
 

@@ -66,4 +66,5 @@ mpc:
     max_iter: 200
     max_iter_in: 200
     mu_in: 1.0e-2
+    refinement_steps: 2             # ProxQP nb_iterative_refinement (its default 10 only costs time here)
     feasibility_tol: 1.0e-7

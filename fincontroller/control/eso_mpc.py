@@ -344,9 +344,10 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         max_iter=s.max_iter,
         max_iter_in=s.max_iter_in,
         mu_in=s.mu_in,
+        refinement_steps=s.refinement_steps,
     )
     mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), 0.0, 0.0)
-    qp = make_backend(backend or s.backend, mpc.H, mpc.L, mpc.g, mpc.lb, mpc.ub, settings)
+    qp = make_backend(backend or s.backend, mpc.H, mpc.T, mpc.g, *mpc.bounds(), settings)
     solver = MpcSolver(mpc, qp, s.feasibility_tol)
     # Planned-rate clamp: a fraction of the no-load pump rate at full swashplate (1/cos α
     # growth with the rocker kinematics applied by the planner itself).

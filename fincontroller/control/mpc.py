@@ -46,7 +46,10 @@ import scipy.linalg
 
 from fincontroller.control.model import LinearModel
 
-_max = np.maximum.reduce  # the ufunc method: no Python-level wrapper on the hot path
+# ufunc methods: no Python-level wrapper on the hot path
+_max = np.maximum.reduce
+_min = np.minimum.reduce
+_acc = np.add.accumulate
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +110,24 @@ class MpcSpec:
 
 
 class CondensedMpc:
-    """The QP data of eq. 25 for one configuration, plus per-step g and bound updates."""
+    """The QP of eq. 25 for one configuration, reduced exactly to N variables.
+
+    The paper's decision vector η = [ū; ṽ] ∈ R²ᴺ (eq. 24) enters the prediction and every
+    constraint only through the sums σ_j = ū_j + ṽ_j (ṽ acts through B̄, like ū), while its
+    cost adds ½R‖ū‖² + ½P̃‖ṽ‖². For a given σ the best split is ū = P̃/(R+P̃)·σ,
+    ṽ = R/(R+P̃)·σ with cost ½ρ‖σ‖², ρ = R·P̃/(R+P̃); so the QP of eq. 25 equals
+
+        min ½σᵀH_σσ + gᵀσ,  H_σ = B_MᵀWB_M + ρI,  g = B_MᵀW(A_M·x̄ − X_r),
+        s.t. l ≤ T·σ ≤ u (magnitude, eq. 37; T lower-triangular ones),
+             l_box ≤ σ ≤ u_box (increment, eq. 38, simple bounds),
+
+    half the variables and simple bounds instead of 2N general rows. Its solution maps back
+    to η* = [P̃/(R+P̃)·σ*; R/(R+P̃)·σ*] (:meth:`eta_of`); the paper's full H_η, L_η are kept
+    (``H_eta``, ``L_eta``, :meth:`eta_problem`) so that tests and the benchmark's reference
+    solve the unreduced QP and check the reduction. H_σ and T depend only on the
+    configuration and are built once; per step only g and the bounds change, written into
+    preallocated buffers (the bounds as [box; rows], the layout DAQP takes directly).
+    """
 
     def __init__(self, model: LinearModel, spec: MpcSpec, phi: float | None = None) -> None:
         n = spec.horizon
@@ -129,44 +149,47 @@ class CondensedMpc:
         qbar = c.T @ q @ c
         rn = np.diag([spec.r, spec.p])  # R_n of eq. 41
         self.terminal = terminal_weight(a, np.hstack([b, b]), qbar, rn)
-        # Prediction matrices of eq. 25.
+        # Prediction matrices of eq. 25 (D_M = B_M: ṽ = Φ·v̄ acts like the input, D̄/Φ = B̄).
         apow = [np.eye(nx)]
         for _ in range(n):
             apow.append(a @ apow[-1])
         a_m = np.vstack(apow[1:])
         b_m = np.zeros((n * nx, n))
-        d_m = np.zeros((n * nx, n))
-        d = b  # ṽ = Φ·v̄ acts like the input (D̄/Φ = B̄ for eq. 17)
         for i in range(n):
             for j in range(i + 1):
                 b_m[i * nx : (i + 1) * nx, j] = (apow[i - j] @ b)[:, 0]
-                d_m[i * nx : (i + 1) * nx, j] = (apow[i - j] @ d)[:, 0]
         w = np.zeros((n * nx, n * nx))
         for i in range(n - 1):
             w[i * nx : (i + 1) * nx, i * nx : (i + 1) * nx] = qbar
         w[(n - 1) * nx :, (n - 1) * nx :] = self.terminal.s
-        gam = np.hstack([b_m, d_m])
-        h = gam.T @ w @ gam + np.diag(np.r_[np.full(n, spec.r), np.full(n, spec.p)])
+        m = b_m.T @ w @ b_m
+        self.split_u = spec.p / (spec.r + spec.p)  # ū = split_u·σ, ṽ = (1 − split_u)·σ
+        rho = spec.r * spec.p / (spec.r + spec.p)
+        h = m + rho * np.eye(n)
         self.H = np.ascontiguousarray(0.5 * (h + h.T))
-        self.Gx = np.ascontiguousarray(gam.T @ w @ a_m)
-        self.Gr = np.ascontiguousarray(-gam.T @ w)
+        self.Gx = np.ascontiguousarray(b_m.T @ w @ a_m)
+        self.Gr = np.ascontiguousarray(-b_m.T @ w)
         self.G = np.ascontiguousarray(np.hstack([self.Gx, self.Gr]))  # g = G·[x̄; X_r]
-        self.A_M, self.B_M, self.D_M, self.W = a_m, b_m, d_m, w
+        self.A_M, self.B_M, self.W = a_m, b_m, w
         cho = scipy.linalg.cho_factor(self.H)
-        self.K_unc = np.ascontiguousarray(-scipy.linalg.cho_solve(cho, np.eye(2 * n)))
-        # Constraint matrix L (eq. 37, 38): rows 0…N−1 magnitude, N…2N−1 increment.
-        tri = np.tril(np.ones((n, n)))
+        self.K_unc = np.ascontiguousarray(-scipy.linalg.cho_solve(cho, np.eye(n)))
+        self.T = np.ascontiguousarray(np.tril(np.ones((n, n))))  # magnitude rows (eq. 37)
+        # The paper's unreduced QP (eq. 24, 25, 37, 38), for tests and the reference solver.
+        hm = np.block([[m + spec.r * np.eye(n), m], [m, m + spec.p * np.eye(n)]])
+        self.H_eta = 0.5 * (hm + hm.T)
         eye = np.eye(n)
-        self.L = np.ascontiguousarray(np.block([[tri, tri], [eye, eye]]))
-        # Per-step buffers.
-        self.g = np.zeros(2 * n)
-        self.lb = np.zeros(2 * n)
-        self.ub = np.zeros(2 * n)
-        self._tmp = np.zeros(2 * n)
+        self.L_eta = np.block([[self.T, self.T], [eye, eye]])
+        # Per-step buffers; bounds stored as [box (increment); rows (magnitude)].
+        self.g = np.zeros(n)
+        self.lo = np.zeros(2 * n)
+        self.hi = np.zeros(2 * n)
+        self.l_box, self.l = self.lo[:n], self.lo[n:]
+        self.u_box, self.u = self.hi[:n], self.hi[n:]
+        self._bounds(0.0, 0.0, 1.0)
 
     @property
     def n_var(self) -> int:
-        return 2 * self.n
+        return self.n
 
     def update(
         self,
@@ -179,11 +202,10 @@ class CondensedMpc:
         """Write g (from x̄(k) and the stacked reference X_r) and the bounds for this step.
 
         ``scale`` multiplies the swashplate limits for this step (the law's kinematic input
-        transformation widens them by 1/cos α); H and L never change.
+        transformation widens them by 1/cos α); H and T never change.
         """
         np.dot(self.Gx, xbar, out=self.g)
-        np.dot(self.Gr, xref, out=self._tmp)
-        self.g += self._tmp
+        self.g += self.Gr @ xref
         self._bounds(u_prev, dhat, scale)
 
     def update_stacked(self, z: np.ndarray, u_prev: float, dhat: float, scale: float = 1.0) -> None:
@@ -192,49 +214,94 @@ class CondensedMpc:
         self._bounds(u_prev, dhat, scale)
 
     def _bounds(self, u_prev: float, dhat: float, scale: float) -> None:
-        n = self.n
+        """Store this step's bounds as scalars; the arrays are written only for a solve.
+
+        Rows (eq. 37): α_sL − u(k−1) + Φd̂ ≤ Σ_{i≤j} σ_i ≤ α_sU − u(k−1) + Φd̂, the same for
+        every j; box (eq. 38): ᾱ_sL ≤ σ_j ≤ ᾱ_sU, shifted by Φd̂ for j = 0 only.
+        """
         s = self.spec
         shift = self.phi * dhat
-        self.lb[:n] = s.u_min * scale - u_prev + shift
-        self.ub[:n] = s.u_max * scale - u_prev + shift
-        self.lb[n:] = s.du_min * scale
-        self.ub[n:] = s.du_max * scale
-        self.lb[n] += shift
-        self.ub[n] += shift
+        self._row_lo = s.u_min * scale - u_prev + shift
+        self._row_hi = s.u_max * scale - u_prev + shift
+        self._box_lo = s.du_min * scale
+        self._box_hi = s.du_max * scale
+        self._shift = shift
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """This step's bounds as the arrays (lo, hi) = ([box; rows], [box; rows])."""
+        self.l.fill(self._row_lo)
+        self.u.fill(self._row_hi)
+        self.l_box.fill(self._box_lo)
+        self.u_box.fill(self._box_hi)
+        self.l_box[0] += self._shift
+        self.u_box[0] += self._shift
+        return self.lo, self.hi
 
     def unconstrained(self, out: np.ndarray) -> None:
-        """η = −H⁻¹g, the closed-form optimum when no constraint binds."""
+        """σ = −H_σ⁻¹g, the closed-form optimum when no constraint binds."""
         np.dot(self.K_unc, self.g, out=out)
 
-    def violation(self, eta: np.ndarray, work: np.ndarray, work2: np.ndarray) -> float:
-        """max(L·η − u, l − L·η) ≤ 0 when feasible; in place, inf for non-finite η."""
-        np.dot(self.L, eta, out=work)
-        np.subtract(work, self.ub, out=work2)
-        hi = _max(work2)
-        np.subtract(self.lb, work, out=work2)
-        lo = _max(work2)
-        m = hi if hi > lo else lo
-        return float(m) if math.isfinite(m) else math.inf
+    def violation(self, sigma: np.ndarray, work: np.ndarray) -> float:
+        """Largest constraint violation of σ (≤ 0 when feasible), inf if σ is not finite.
 
-    def first_move(self, eta: np.ndarray, dhat: float) -> float:
-        """w_0 = ū*_0 + Φ(v̄*_0 − d̂) = ū*_0 + ṽ*_0 − Φd̂ (eq. 27, 29)."""
-        return float(eta[0] + eta[self.n] - self.phi * dhat)
+        Uses the scalar bounds of :meth:`_bounds` (every row has the same bounds, every box
+        bound but the first too): one running sum and five reductions, no temporaries.
+        """
+        _acc(sigma, out=work)  # T·σ
+        s0 = sigma[0]
+        rest = sigma[1:]
+        a = _max(work) - self._row_hi
+        b = self._row_lo - _min(work)
+        c = s0 - (self._box_hi + self._shift)
+        d = (self._box_lo + self._shift) - s0
+        e = _max(rest) - self._box_hi if len(rest) else -math.inf
+        f = self._box_lo - _min(rest) if len(rest) else -math.inf
+        m = max(a, b, c, d, e, f)
+        if not math.isfinite(a + b + c + d + m):  # NaN or inf anywhere in σ
+            return math.inf
+        return float(m)
+
+    def first_move(self, sigma: np.ndarray, dhat: float) -> float:
+        """w_0 = ū*_0 + Φ(v̄*_0 − d̂) = σ*_0 − Φd̂ (eq. 27, 29)."""
+        return float(sigma[0] - self.phi * dhat)
+
+    def eta_of(self, sigma: np.ndarray) -> np.ndarray:
+        """η = [ū; ṽ] of eq. 24 for the reduced solution σ (a new array; not for the loop)."""
+        k = self.split_u
+        return np.concatenate([k * sigma, (1.0 - k) * sigma])
+
+    def eta_problem(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(g_η, l_η, u_η) of the unreduced QP for this step's data: l_η ≤ L_η·η ≤ u_η."""
+        return self.eta_problem_of(self.g, *self.bounds())
+
+    def eta_problem_of(
+        self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`eta_problem` for a recorded reduced problem (g, [box; rows] bounds)."""
+        n = self.n
+        return (
+            np.concatenate([g, g]),
+            np.concatenate([lo[n:], lo[:n]]),
+            np.concatenate([hi[n:], hi[:n]]),
+        )
 
 
 class MpcSolver:
     """One constrained MPC solve per step: skip, solve, check, or fall back — never raise.
 
-    1. The unconstrained optimum η = −H⁻¹g is computed; if it satisfies every constraint it is
-       the QP's solution and the QP is skipped.
+    1. The unconstrained optimum σ = −H_σ⁻¹g is computed; if it satisfies every constraint it
+       is the QP's solution and the QP is skipped.
     2. Otherwise the backend solves (warm). Its answer is accepted only when it reports
        optimality *and* is finite *and* violates no constraint by more than ``feas_tol``.
     3. A failed, over-budget (iteration cap) or rejected solve falls back to the
-       unconstrained η, whose first move the caller clips to the limits; it is counted.
+       unconstrained σ, whose first move the caller clips to the limits; it is counted.
+
+    ``eta`` holds the accepted σ (the reduced decision vector; :meth:`CondensedMpc.eta_of`
+    gives the paper's η).
     """
 
     __slots__ = (
         "_w1",
-        "_w2",
         "backend",
         "eta",
         "eta_unc",
@@ -256,7 +323,6 @@ class MpcSolver:
         self.eta = np.zeros(nv)
         self.eta_unc = np.zeros(nv)
         self._w1 = np.zeros(nv)
-        self._w2 = np.zeros(nv)
         self.iterations = 0
         self.skipped = False
         self.last_fallback = False
@@ -269,7 +335,7 @@ class MpcSolver:
         mpc = self.mpc
         mpc.unconstrained(self.eta_unc)
         self.iterations = 0
-        if mpc.violation(self.eta_unc, self._w1, self._w2) <= self.feas_tol:
+        if mpc.violation(self.eta_unc, self._w1) <= self.feas_tol:
             self.eta[:] = self.eta_unc
             self.skipped = True
             self.last_fallback = False
@@ -279,10 +345,11 @@ class MpcSolver:
         self.solves += 1
         try:
             be = self.backend
-            ok = bool(be.solve(mpc.g, mpc.lb, mpc.ub))  # type: ignore[attr-defined]
+            lo, hi = mpc.bounds()
+            ok = bool(be.solve(mpc.g, lo, hi))  # type: ignore[attr-defined]
             self.iterations = int(be.iterations)  # type: ignore[attr-defined]
             x = be.x  # type: ignore[attr-defined]
-            ok = ok and mpc.violation(x, self._w1, self._w2) <= self.feas_tol
+            ok = ok and mpc.violation(x, self._w1) <= self.feas_tol
         except Exception:  # a solver failure never raises into the loop
             ok = False
         if ok:

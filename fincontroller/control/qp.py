@@ -1,20 +1,28 @@
-"""QP solver backends for the condensed MPC: min ½ηᵀHη + gᵀη s.t. l ≤ Lη ≤ u.
+"""QP solver backends for the condensed MPC.
 
-H and L are fixed per configuration; each step passes only g, l, u. A backend's
-:meth:`~QpBackend.solve` fills ``x`` and ``iterations`` and returns whether the solver
-reported an optimal solution; the caller still checks the result (constraint residual,
-finiteness) and owns the fallback. Backends:
+The problem (see :class:`~fincontroller.control.mpc.CondensedMpc`)::
 
-* ``proxqp``: ``proxsuite.proxqp.dense.QP`` initialised once, warm-started from the previous
-  result, hardened as measured in the design notes §7: ``solve()`` right after ``init()``
-  (an ``update()`` before the first solve crashes), duality-gap stopping test, ``mu_in`` reset
-  on every ``update()``, infeasibility tolerances at 1e-14 (the test at inner iteration 0
-  otherwise reports false infeasibility), capped outer and inner iterations.
+    min ½xᵀHx + gᵀx   s.t.   lo[:n] ≤ x ≤ hi[:n]        (simple bounds, n = len(x))
+                             lo[n:] ≤ C·x ≤ hi[n:]       (general rows)
+
+H and C are fixed per configuration; each step passes only g, lo, hi (the bounds stacked as
+[box; rows], the layout DAQP takes directly). A backend's :meth:`~QpBackend.solve` fills
+``x`` and ``iterations`` and returns whether the solver reported an optimal solution; the
+caller still checks the result (constraint residual, finiteness) and owns the fallback.
+Backends:
+
+* ``proxqp``: ``proxsuite.proxqp.dense.QP`` with its box-constraint mode, initialised once,
+  warm-started from the previous result, hardened as measured in the design notes §7:
+  ``solve()`` right after ``init()`` (an ``update()`` before the first solve crashes),
+  duality-gap stopping test, ``mu_in`` reset on every ``update()``, infeasibility tolerances
+  at 1e-14 (the test at inner iteration 0 otherwise reports false infeasibility), capped outer
+  and inner iterations, and ``refinement_steps`` iterative-refinement steps per linear solve
+  (ProxQP's default 10 cost time without changing an answer on this QP: docs/benchmarks.md).
 * ``daqp``: DAQP's dual active-set ``daqp.Model`` (set up once, ``update`` + ``solve``, which
-  keeps the previous working set as warm start).
+  keeps the previous working set as warm start), simple bounds handled as such.
 
-quadprog is only the independent reference for tests and the benchmark (see
-``fincontroller.bench.step``); it is not a runtime dependency.
+:class:`QuadprogReference` (an independent exact solver) is only for tests and the
+benchmark; quadprog is not a runtime dependency.
 """
 
 from __future__ import annotations
@@ -34,40 +42,42 @@ class QpSettings:
     max_iter: int = 200
     max_iter_in: int = 200
     mu_in: float = 1e-2
+    refinement_steps: int = 2
 
 
 class QpBackend(Protocol):
-    """A warm-startable dense QP solver with fixed H and L."""
+    """A warm-startable dense QP solver with fixed H and C, simple bounds and general rows."""
 
     name: str
     x: np.ndarray
     iterations: int
 
-    def solve(self, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
-        """Solve with new g, l, u; fill ``x``; True when the solver reports optimality."""
+    def solve(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """Solve with new g and bounds [box; rows]; fill ``x``; True when reported optimal."""
         ...
 
 
 class ProxQpBackend:
-    """``proxsuite.proxqp.dense.QP``, warm-started and hardened (design notes §7)."""
+    """``proxsuite.proxqp.dense.QP`` (box mode), warm-started and hardened (design notes §7)."""
 
     name = "proxqp"
 
     def __init__(
         self,
         h: np.ndarray,
-        lmat: np.ndarray,
+        c: np.ndarray,
         g: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
         settings: QpSettings,
     ) -> None:
         from proxsuite import proxqp
 
         n = h.shape[0]
-        m = lmat.shape[0]
+        m = c.shape[0]
+        self._n = n
         self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
-        qp = proxqp.dense.QP(n, 0, m)
+        qp = proxqp.dense.QP(n, 0, m, True)  # box_constraints: simple bounds on x
         s = qp.settings
         s.eps_abs = settings.eps_abs
         s.eps_rel = 0.0
@@ -78,19 +88,21 @@ class ProxQpBackend:
         s.eps_dual_inf = 1e-14
         s.max_iter = settings.max_iter
         s.max_iter_in = settings.max_iter_in
+        s.nb_iterative_refinement = settings.refinement_steps
         s.compute_timings = False
         s.verbose = False
         s.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        qp.init(h, g, None, None, lmat, lb, ub)
+        qp.init(h, g, None, None, c, lo[n:], hi[n:], lo[:n], hi[:n])
         qp.solve()  # before any update(): update-before-solve segfaults in warm-start mode
         self._qp = qp
         self._mu_in = settings.mu_in
         self.x = np.zeros(n)
         self.iterations = 0
 
-    def solve(self, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
+    def solve(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
         qp = self._qp
-        qp.update(g=g, l=lb, u=ub, mu_in=self._mu_in)
+        n = self._n
+        qp.update(g=g, l=lo[n:], u=hi[n:], l_box=lo[:n], u_box=hi[:n], mu_in=self._mu_in)
         qp.solve()
         res = qp.results
         self.iterations = int(res.info.iter)
@@ -106,32 +118,31 @@ class DaqpBackend:
     def __init__(
         self,
         h: np.ndarray,
-        lmat: np.ndarray,
+        c: np.ndarray,
         g: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
         settings: QpSettings,
     ) -> None:
         import daqp
 
-        n = h.shape[0]
-        m = lmat.shape[0]
         self._model = daqp.Model()
+        # bounds longer than C's rows: DAQP takes the first len − rows(C) as simple bounds
         self._model.setup(
             np.ascontiguousarray(h, dtype=float),
             np.array(g, dtype=float),
-            np.ascontiguousarray(lmat, dtype=float),
-            np.array(ub, dtype=float),
-            np.array(lb, dtype=float),
-            np.zeros(m, dtype=np.int32),
+            np.ascontiguousarray(c, dtype=float),
+            np.array(hi, dtype=float),
+            np.array(lo, dtype=float),
+            np.zeros(len(lo), dtype=np.int32),
         )
         self._model.settings = {"iter_limit": int(settings.max_iter)}
-        self.x = np.zeros(n)
+        self.x = np.zeros(h.shape[0])
         self.iterations = 0
 
-    def solve(self, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
+    def solve(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
         m = self._model
-        if m.update(f=g, bupper=ub, blower=lb) < 0:
+        if m.update(f=g, bupper=hi, blower=lo) < 0:
             return False
         x, _fval, exitflag, info = m.solve()
         self.iterations = int(info["iterations"])
@@ -140,7 +151,11 @@ class DaqpBackend:
 
 
 class QuadprogReference:
-    """quadprog (Goldfarb–Idnani, exact active set), cold: the reference for tests/bench."""
+    """quadprog (Goldfarb–Idnani, exact active set), cold: the reference for tests/bench.
+
+    Solves min ½xᵀHx + gᵀx s.t. l ≤ L·x ≤ u with general rows only (no box split), so that
+    it can take the paper's unreduced QP.
+    """
 
     name = "quadprog"
 
@@ -170,15 +185,15 @@ BACKENDS = ("proxqp", "daqp")
 def make_backend(
     name: str,
     h: np.ndarray,
-    lmat: np.ndarray,
+    c: np.ndarray,
     g: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
     settings: QpSettings,
 ) -> QpBackend:
-    """The backend called ``name`` (``proxqp`` or ``daqp``), set up once for H and L."""
+    """The backend called ``name`` (``proxqp`` or ``daqp``), set up once for H and C."""
     if name == "proxqp":
-        return ProxQpBackend(h, lmat, g, lb, ub, settings)
+        return ProxQpBackend(h, c, g, lo, hi, settings)
     if name == "daqp":
-        return DaqpBackend(h, lmat, g, lb, ub, settings)
+        return DaqpBackend(h, c, g, lo, hi, settings)
     raise ValueError(f"unknown QP backend {name!r} (available: {', '.join(BACKENDS)})")

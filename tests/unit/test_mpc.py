@@ -41,6 +41,7 @@ def test_terminal_weight_on_the_stabilisable_part():
     assert abs(ell @ model.b[:, 0]) < 1e-12 and abs(ell @ model.d[:, 0]) < 1e-12
     assert np.linalg.norm(t.s @ ell) < 1e-9 * np.linalg.norm(t.s)
     assert np.all(np.linalg.eigvalsh(mpc.H) > 0.0)
+    assert np.all(np.linalg.eigvalsh(mpc.H_eta) > 0.0)
 
 
 def brute_force_cost(model, mpc, xbar, xref, eta):
@@ -62,12 +63,17 @@ def brute_force_cost(model, mpc, xbar, xref, eta):
     return j
 
 
-def test_h_and_g_match_the_cost_and_equal_the_closed_form_when_nothing_binds():
-    model, mpc = make()
+def make_backend_for(name, mpc):
+    return make_backend(name, mpc.H, mpc.T, mpc.g, *mpc.bounds(), QpSettings())
+
+
+@pytest.mark.parametrize("r, p", [(30.0, 30.0), (10.0, 1000.0)])
+def test_h_and_g_match_the_cost_and_equal_the_closed_form_when_nothing_binds(r, p):
+    model, mpc = make(r=r, p=p)
     rng = np.random.default_rng(3)
     xbar = rng.normal(scale=1e-4, size=mpc.nx)
     xref = rng.normal(scale=1e-4, size=mpc.n * mpc.nx)
-    nv = mpc.n_var
+    nv = 2 * mpc.n  # η of eq. 24: the cost is written on the paper's full decision vector
     # recover H and g of the brute-force cost (it is quadratic: exact from a few evaluations)
     j0 = brute_force_cost(model, mpc, xbar, xref, np.zeros(nv))
     eye = np.eye(nv)
@@ -75,17 +81,20 @@ def test_h_and_g_match_the_cost_and_equal_the_closed_form_when_nothing_binds():
     jm = np.array([brute_force_cost(model, mpc, xbar, xref, -eye[i]) for i in range(nv)])
     g_bf = (jp - jm) / 2.0
     mpc.update(xbar, xref, 0.0, 0.0)
-    np.testing.assert_allclose(mpc.g, g_bf, rtol=1e-8, atol=1e-10 * np.abs(g_bf).max())
-    np.testing.assert_allclose(np.diag(mpc.H), jp + jm - 2 * j0, rtol=1e-7)
-    backend = make_backend("proxqp", mpc.H, mpc.L, mpc.g, mpc.lb, mpc.ub, QpSettings())
+    g_eta, _l, _u = mpc.eta_problem()
+    np.testing.assert_allclose(g_eta, g_bf, rtol=1e-8, atol=1e-10 * np.abs(g_bf).max())
+    np.testing.assert_allclose(np.diag(mpc.H_eta), jp + jm - 2 * j0, rtol=1e-7)
+    backend = make_backend_for("proxqp", mpc)
     sv = MpcSolver(mpc, backend)
     assert sv.solve()
     assert sv.skipped  # nothing binds: the QP is skipped
-    eta_closed = -np.linalg.solve(mpc.H, mpc.g)
-    np.testing.assert_allclose(sv.eta, eta_closed, rtol=1e-9, atol=1e-14)
+    # the reduced solution is the closed form of the paper's unreduced QP
+    eta_closed = -np.linalg.solve(mpc.H_eta, g_eta)
+    scale = np.abs(eta_closed).max()
+    np.testing.assert_allclose(mpc.eta_of(sv.eta), eta_closed, rtol=1e-8, atol=1e-10 * scale)
     # and a solver forced to run gives the same answer
-    assert backend.solve(mpc.g, mpc.lb, mpc.ub)
-    np.testing.assert_allclose(backend.x, eta_closed, atol=1e-8)
+    assert backend.solve(mpc.g, *mpc.bounds())
+    np.testing.assert_allclose(mpc.eta_of(backend.x), eta_closed, atol=1e-8)
 
 
 @pytest.mark.parametrize("backend_name", ["proxqp", "daqp"])
@@ -99,11 +108,10 @@ def test_respects_every_limit_when_they_bind(backend_name, u_prev):
     xref.reshape(n, nx)[:, 3] = 0.7  # a large step in the reference: everything wants to move
     dhat = 40.0  # and a disturbance increment to compensate
     mpc.update(xbar, xref, u_prev, dhat)
-    backend = make_backend(backend_name, mpc.H, mpc.L, mpc.g, mpc.lb, mpc.ub, QpSettings())
-    sv = MpcSolver(mpc, backend)
+    sv = MpcSolver(mpc, make_backend_for(backend_name, mpc))
     assert sv.solve()
     assert not sv.skipped and not sv.last_fallback
-    eta = sv.eta
+    eta = mpc.eta_of(sv.eta)
     moves = eta[:n] + eta[n:]
     moves[0] -= mpc.phi * dhat  # applied increments w_j (eq. 27, 29)
     tol = 1e-7
@@ -166,6 +174,9 @@ def test_lagged_model_terminal_weight_and_closed_form():
     assert mpc.terminal.closed_loop_radius < 1.0
     rng = np.random.default_rng(5)
     mpc.update(rng.normal(scale=1e-5, size=6), rng.normal(scale=1e-5, size=72), 0.0, 0.0)
-    sv = MpcSolver(mpc, make_backend("daqp", mpc.H, mpc.L, mpc.g, mpc.lb, mpc.ub, QpSettings()))
+    sv = MpcSolver(mpc, make_backend_for("daqp", mpc))
     assert sv.solve() and sv.skipped
     np.testing.assert_allclose(sv.eta, -np.linalg.solve(mpc.H, mpc.g), rtol=1e-9, atol=1e-14)
+    g_eta, _l, _u = mpc.eta_problem()
+    eta_closed = -np.linalg.solve(mpc.H_eta, g_eta)
+    np.testing.assert_allclose(mpc.eta_of(sv.eta), eta_closed, rtol=1e-8, atol=1e-12)

@@ -15,10 +15,10 @@ from fincontroller.controller_config import load_controller_config
 
 def closed_loop(backend: str, steps: int = 160):
     """The law against its own nominal model (fine Euler), a step that saturates everything;
-    every QP the law hands its backend is also solved by quadprog."""
+    every QP the law hands its backend is also solved by quadprog, unreduced (eq. 24)."""
     cfg = load_controller_config()
     law = build_eso_mpc(cfg, backend=backend)
-    ref = QuadprogReference(law.mpc.H, law.mpc.L)
+    ref = QuadprogReference(law.mpc.H_eta, law.mpc.L_eta)  # the paper's unreduced QP
     e = eq17_coefficients(physical_params(cfg))
     x = np.zeros(3)
     law.reset(0.0, 0.0)
@@ -30,8 +30,8 @@ def closed_loop(backend: str, steps: int = 160):
         sv = law.solver
         if not sv.skipped:
             assert not sv.last_fallback
-            assert ref.solve(law.mpc.g, law.mpc.lb, law.mpc.ub)
-            diffs.append(np.max(np.abs(sv.eta - ref.x)))
+            assert ref.solve(*law.mpc.eta_problem())
+            diffs.append(np.max(np.abs(law.mpc.eta_of(sv.eta) - ref.x)))
             solved += 1
         for _ in range(50):
             sw += (sp - sw) * 1e-4 / 0.010  # swashplate loop ≈ first-order lag, 10 ms
@@ -49,4 +49,4 @@ def test_backends_match_quadprog_over_a_closed_loop(backend):
 def test_unknown_backend():
     h = np.eye(2)
     with pytest.raises(ValueError):
-        make_backend("osqp", h, h, np.zeros(2), -np.ones(2), np.ones(2), QpSettings())
+        make_backend("osqp", h, h, np.zeros(2), -np.ones(4), np.ones(4), QpSettings())

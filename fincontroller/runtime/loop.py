@@ -317,6 +317,7 @@ class ControlLoop:
         self._hz = cfg.loop.rate_hz
         self._servo_running = False
         self._safe_swash = cfg.supervision.safe_state == "swash_zero"
+        self._swash_timeout_ns = round(self.sup.limits.swash_timeout_s * 1e9)
         self._safe_running = False
         self._stop = False
         self.stopping = False
@@ -397,19 +398,28 @@ class ControlLoop:
         return deadline
 
     def _tick_failed(self, exc: Exception) -> None:
-        """Last resort for an exception anywhere in a tick: valve neutral, latch FAULT.
+        """Last resort for an exception anywhere in a tick: safe state, latch FAULT.
 
-        The tick is abandoned where it raised; a second neutral frame in the same tick is
-        harmless. Every one is counted; at most one per second is logged (with the count),
-        so an error that recurs every few ticks cannot flood the journal.
+        The tick is abandoned where it raised; its valve command is the safe state of FAULT
+        (neutral; with ``swash_zero`` the PD to 0°, restarted from the measured swashplate,
+        or neutral if that raises too or the sample is not trustworthy). A second valve frame
+        in the same tick is harmless. Every one is counted; at most one per second is logged
+        (with the count), so an error that recurs every few ticks cannot flood the journal.
         """
         self.tick_errors += 1
-        self.valve_a = 0.0
         self._servo_running = False
         self._safe_running = False
         was = self.modes.mode
         self.modes.trip()
-        self.bus.send(self._valve.pack(0, 0.0))
+        valve, enable = 0.0, 0
+        if self._safe_swash:
+            try:
+                valve, enable = self._safe_valve(Mode.FAULT)
+            except Exception:  # the PD itself is suspect: neutral
+                valve, enable = 0.0, 0
+                self._safe_running = False
+        self.valve_a = valve
+        self.bus.send(self._valve.pack(enable, valve * 1000.0))
         if self._last_error_log_tick < 0 or self.ticks - self._last_error_log_tick >= self._hz:
             self._last_error_log_tick = self.ticks
             self.log.put(
@@ -577,14 +587,22 @@ class ControlLoop:
         FAULT, drive the swashplate to 0° with the swashplate PD while the swashplate sensor
         is trustworthy (a pump without a centring spring keeps its displacement when the valve
         is merely neutral, and the fin keeps moving); otherwise 0 A, disabled.
+
+        Trustworthy: a finite sample newer than the sensor timeout (judged here from the
+        sample's own time, so it holds even in a tick that raised before supervision ran),
+        no timeout and no E2E trip latched by the supervisor. Nothing else: the PD to 0° needs
+        only that sample and its own state (reset when it starts), so a trip of the fin law
+        (``non_finite``) still gets the PD output in its very tick.
         """
         if self._safe_swash and mode is not Mode.INIT:
             sup = self.sup
             swash = self.swash_rad
+            x = self.x
             trusted = (
-                sup.by_name["swash_sensor_timeout"].level is Level.NONE
+                x.swash_last_ns >= 0
+                and x.now_ns - x.swash_last_ns <= self._swash_timeout_ns
+                and sup.by_name["swash_sensor_timeout"].level is Level.NONE
                 and sup.by_name["swash_sensor_e2e"].level is not Level.TRIP
-                and sup.by_name["non_finite"].level is Level.NONE
                 and math.isfinite(swash)
             )
             if trusted:

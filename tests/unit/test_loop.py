@@ -656,3 +656,66 @@ def test_safe_state_valve_neutral_leaves_a_displaced_swashplate() -> None:
     r.script.fin_override_deg = None
     r.tick(300)
     assert r.plant.swash == pytest.approx(swash, abs=0.5 * DEG)
+
+
+# -- the safe state in the trip tick itself (swash_zero) -----------------------------------
+
+
+def swash_zero_rig(law_cls: type[StubLaw] = StubLaw, bus_wrapper: object = None) -> tuple:
+    overrides = ["supervision.safe_state=swash_zero"]
+    base = Rig(overrides)
+    ccfg = controller_config(base.cfg)
+    base.close()
+    law = law_cls(ccfg.fin_loop_period_s)
+    servo = FinServo(law, swash_pd_from_config(ccfg))
+    r = Rig(overrides, servo=servo, bus_wrapper=bus_wrapper)
+    active_rig(r)
+    r.plant.swash = 5.0 * DEG  # displaced: the safe state must drive it back
+    r.tick(2)
+    return r, law
+
+
+def pd_to_zero_ma(r: Rig) -> float:
+    """The swashplate PD to 0° restarted from the measured swashplate (proportional only)."""
+    g = r.servo.pd.gains
+    i = -g.kp_a_per_rad * r.loop.swash_rad
+    return max(-g.current_limit_a, min(g.current_limit_a, i)) * 1000.0
+
+
+@pytest.mark.parametrize("cause", ["nan_output", "law_raises", "nan_planned", "tick_exception"])
+def test_swash_zero_the_trip_tick_already_drives_the_swashplate_to_zero(cause: str) -> None:
+    """Before: a non_finite trip (and an exception in the tick) sent the neutral valve in the
+    trip tick and the PD output only from the next tick on."""
+    r, law = swash_zero_rig(RaisingLaw, RaisingBus)
+    if cause == "nan_output":
+        law.output = math.nan
+    elif cause == "law_raises":
+        law.failures = 1
+    elif cause == "nan_planned":
+        law.telemetry.planned_reference_rad = math.nan
+    else:
+        r.bus.raise_ticks = 1
+    r.until(lambda: r.mode is Mode.FAULT, 10)
+    r.flush()
+    enable, ma = r.valve[-1]
+    assert enable == 1 and ma < 0.0, r.valve[-3:]
+    assert ma == pytest.approx(pd_to_zero_ma(r), abs=0.002)
+    assert r.loop.valve_a * 1000.0 == pytest.approx(ma, abs=0.002)
+    law.output, law.failures, law.telemetry.planned_reference_rad = 0.0, 0, 0.0
+    r.tick(300)
+    assert abs(r.plant.swash) < 0.2 * DEG and r.mode is Mode.FAULT
+    r.close()
+
+
+def test_swash_zero_a_tick_that_keeps_raising_goes_neutral_once_the_sample_is_stale() -> None:
+    """An exception before supervision runs leaves the supervisor's levels as they were: the
+    PD must not drive on an old swashplate sample (the freshness is judged from its time)."""
+    r, _ = swash_zero_rig(bus_wrapper=RaisingBus)
+    r.bus.raise_ticks = 10_000  # every tick raises in drain: no new sample, no supervision
+    r.tick()
+    r.flush()
+    assert r.mode is Mode.FAULT and r.valve[-1][0] == 1  # fresh sample: PD output
+    r.tick(10)
+    r.flush()
+    assert r.valve[-1] == (0, 0.0)  # older than the sensor timeout: neutral
+    r.close()

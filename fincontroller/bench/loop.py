@@ -183,6 +183,7 @@ def run_bench(
     servo = build_fin_servo(name, ccfg)
     codec = Codec(cfg.can.dbc)
     bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+    bus.reconnect_in_background()  # as the service does (idle while the bus is up)
     node = PlantNode(channel, 1.0 / rate_hz)
     clock = LockstepClock(RealClock(spin_ns=cfg.loop.spin_us * 1000), node)
     loop = ControlLoop(cfg, servo, bus, codec, clock)

@@ -10,13 +10,22 @@ a vanished bus (device gone, ``OSError``, hang-up, or ``max_consecutive_errors``
 a row) turns ``healthy`` False and closes the underlying bus, and :meth:`ManagedBus.reconnect`
 reopens it with exponential backoff measured on the *caller's* clock — nothing here sleeps.
 The runtime maps ``healthy == False`` to the ``bus`` fault.
+
+Opening a python-can bus is a blocking call (up to tens of ms for serial), so a real-time
+owner does not call :meth:`ManagedBus.reconnect`: :class:`Reconnector`
+(:meth:`ManagedBus.reconnect_in_background`) opens the new bus on a worker thread
+(:meth:`ManagedBus.reopen`, the slow half) and the owner swaps it in with
+:meth:`ManagedBus.reconnect_nowait` (:meth:`ManagedBus.adopt`, the fast half), never blocking.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import select
 import struct
+import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -163,6 +172,7 @@ class ManagedBus:
         self._opened_once = False
         self._backoff_s = cfg.reconnect_initial_s
         self._next_attempt_s = float("-inf")
+        self.reconnector: Reconnector | None = None
         if open_now:
             self._open()
 
@@ -174,12 +184,24 @@ class ManagedBus:
         return open_bus(cfg, self._receive, self._codec, install_filters=kernel)
 
     def _open(self) -> bool:
+        bus = self._try_open()
+        if bus is None:
+            return False
+        self.adopt(bus)
+        return True
+
+    def _try_open(self) -> can.BusABC | None:
+        """Open a new underlying bus (blocking); None, counted, if that fails."""
         try:
-            bus = self._opener(self.cfg)
+            return self._opener(self.cfg)
         except Exception as exc:
             self.open_failures += 1
-            self._error(exc, vanished=True)
-            return False
+            self.error_count += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            return None
+
+    def adopt(self, bus: can.BusABC) -> None:
+        """Put a newly opened ``bus`` in use (owner's thread; fast, no blocking call)."""
         self.bus = bus
         self._poll = None
         try:
@@ -192,10 +214,10 @@ class ManagedBus:
         if self._opened_once:
             self.reconnects += 1
         self._opened_once = True
-        self.healthy = True
         self._consecutive = 0
         self._backoff_s = self.cfg.reconnect_initial_s
-        return True
+        self._next_attempt_s = float("-inf")
+        self.healthy = True
 
     def _drop(self) -> None:
         bus, self.bus, self._poll = self.bus, None, None
@@ -217,19 +239,52 @@ class ManagedBus:
         """Try to reopen a down bus if its backoff has expired at ``now_s``; True if healthy.
 
         The delay between attempts doubles from ``reconnect_initial_s`` up to
-        ``reconnect_max_s``. Opening is a (short) blocking system call: call this from the
-        loop's slow path, not on every tick.
+        ``reconnect_max_s``. Opening is a blocking call (up to tens of ms): a real-time owner
+        uses :meth:`reconnect_in_background` and :meth:`reconnect_nowait` instead.
         """
         if self.healthy:
             return True
-        if now_s < self._next_attempt_s:
+        bus = self.reopen(now_s)
+        if bus is None:
             return False
-        if self._open():
-            self._next_attempt_s = float("-inf")
-            return True
-        self._next_attempt_s = now_s + self._backoff_s
-        self._backoff_s = min(2.0 * self._backoff_s, self.cfg.reconnect_max_s)
-        return False
+        self.adopt(bus)
+        return True
+
+    def reopen(self, now_s: float) -> can.BusABC | None:
+        """The slow half of :meth:`reconnect`: a new, not yet adopted bus, or None.
+
+        Opens only if the backoff has expired at ``now_s`` (else None at once); a failed
+        open is counted and doubles the backoff. Called by :class:`Reconnector` on its
+        worker thread while the bus is down; then the owner's calls touch nothing of this
+        (``send`` counts ``send_failures`` only, ``drain`` reads nothing).
+        """
+        if now_s < self._next_attempt_s:
+            return None
+        bus = self._try_open()
+        if bus is None:
+            self._next_attempt_s = now_s + self._backoff_s
+            self._backoff_s = min(2.0 * self._backoff_s, self.cfg.reconnect_max_s)
+        return bus
+
+    def reconnect_in_background(
+        self, *, clock: Callable[[], float] = time.monotonic, thread: bool = True
+    ) -> Reconnector:
+        """Reopen this bus off the owner's thread from now on (see :class:`Reconnector`).
+
+        Call it from a non-real-time thread: the worker inherits its creator's scheduling
+        policy and CPU affinity. ``thread=False`` (tests): no thread, call ``work()``.
+        """
+        if self.reconnector is None:
+            self.reconnector = Reconnector(self, clock=clock, thread=thread)
+        return self.reconnector
+
+    def reconnect_nowait(self) -> bool:
+        """Owner's thread, never blocks: adopt a bus the worker opened; True if healthy.
+
+        Without :meth:`reconnect_in_background` nothing reopens the bus here.
+        """
+        r = self.reconnector
+        return r.poll() if r is not None else self.healthy
 
     @property
     def next_attempt_s(self) -> float:
@@ -237,7 +292,10 @@ class ManagedBus:
         return self._next_attempt_s
 
     def close(self) -> None:
-        """Shut the bus down; the object stays usable (``reconnect`` reopens it)."""
+        """Stop the reconnect worker, shut the bus down; ``reconnect`` can still reopen it."""
+        r, self.reconnector = self.reconnector, None
+        if r is not None:
+            r.stop()
         self._drop()
 
     def __enter__(self) -> ManagedBus:
@@ -347,3 +405,80 @@ class ManagedBus:
             "frames_filtered": self.frames_filtered,
             "last_error": self.last_error,
         }
+
+
+def _shutdown_quietly(bus: can.BusABC) -> None:
+    with contextlib.suppress(Exception):  # a bus nobody will use: nothing more to do
+        bus.shutdown()
+
+
+class Reconnector:
+    """Reopens a down :class:`ManagedBus` on a worker thread; its owner swaps the bus in.
+
+    Owner (the loop's tick), every tick while the bus is down: :meth:`poll` — never blocks;
+    it adopts a bus the worker has opened, else wakes the worker. Worker: wakes, calls
+    :meth:`ManagedBus.reopen` at ``clock()`` and sleeps until the backoff expires, until a
+    bus is open (handed over through one attribute) or :meth:`stop`. ``thread=False`` starts
+    no thread: a test calls :meth:`work` for the worker's part, deterministically.
+    """
+
+    def __init__(
+        self, bus: ManagedBus, *, clock: Callable[[], float] = time.monotonic, thread: bool = True
+    ) -> None:
+        self.bus = bus
+        self._clock = clock
+        self._pending: can.BusABC | None = None  # opened by the worker, not yet adopted
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._stop_lock = threading.Lock()  # worker vs stop(); the owner's poll() takes none
+        self.thread: threading.Thread | None = None
+        if thread:
+            self.thread = threading.Thread(target=self._run, name="can-reconnect", daemon=True)
+            self.thread.start()
+
+    def poll(self) -> bool:
+        """Owner's thread, non-blocking: True if the bus is healthy after this call."""
+        bus = self.bus
+        if bus.healthy:
+            return True
+        new = self._pending
+        if new is not None:
+            bus.adopt(new)  # healthy before the slot is cleared: the worker opens no second
+            self._pending = None
+            return True
+        if not self._wake.is_set():
+            self._wake.set()
+        return False
+
+    def work(self, now_s: float | None = None) -> bool:
+        """The worker's part once: an attempt if due; True if a bus awaits adoption."""
+        if self._pending is None and not self.bus.healthy and not self._stopping.is_set():
+            new = self.bus.reopen(self._clock() if now_s is None else now_s)
+            with self._stop_lock:  # stop() takes the slot under the same lock
+                if new is not None and self._stopping.is_set():
+                    _shutdown_quietly(new)
+                    new = None
+                self._pending = new
+        return self._pending is not None
+
+    def _run(self) -> None:
+        while not self._stopping.is_set():
+            self._wake.wait()
+            if self._stopping.is_set():
+                break
+            if self.work() or self.bus.healthy:
+                self._wake.clear()  # until poll() finds the bus down again
+                continue
+            delay = self.bus.next_attempt_s - self._clock()
+            self._stopping.wait(delay if delay > 0.001 else 0.001)
+
+    def stop(self, timeout_s: float = 1.0) -> None:
+        """End the worker (waits up to ``timeout_s`` for an open in progress)."""
+        self._stopping.set()
+        self._wake.set()
+        if self.thread is not None:
+            self.thread.join(timeout_s)
+        with self._stop_lock:
+            new, self._pending = self._pending, None
+        if new is not None:
+            _shutdown_quietly(new)

@@ -3,6 +3,8 @@
 Each base tick (``loop.rate_hz``, 1 kHz by default) at an absolute deadline on the
 monotonic clock:
 
+0. while the bus is down, swap in a bus the reconnect worker has opened (off this thread:
+   :meth:`ManagedBus.reconnect_in_background`; the tick never opens one);
 1. drain the receive queue without blocking; decode only the loop's input frames (other
    IDs cost one dict miss), check E2E (CRC/length in the codec, alive counter here) and keep
    the newest valid sample of each signal;
@@ -56,7 +58,11 @@ NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 
 
 class Bus(Protocol):
-    """What the loop needs of a bus (:class:`fincontroller.can.bus.ManagedBus`)."""
+    """What the loop needs of a bus (:class:`fincontroller.can.bus.ManagedBus`).
+
+    Optional: ``reconnect_nowait()``, called each tick while ``healthy`` is False; it must
+    not block (ManagedBus swaps in a bus its reconnect worker opened off this thread).
+    """
 
     healthy: bool
 
@@ -271,6 +277,9 @@ class ControlLoop:
             self._ids["CcuCommand"]: round(cfg.modes.ccu_timeout_s * 1e9),
         }
         self._rx: list[can.Message] = []
+        # a down bus is reopened off this thread (ManagedBus.reconnect_in_background); the
+        # tick only swaps the new one in
+        self._reconnect_nowait = getattr(bus, "reconnect_nowait", None)
         self._valve = codec.encoder("ValveCommand")
         self._status = codec.encoder("ControllerStatus")
         self._diag = codec.encoder("ControllerDiagnostics")
@@ -461,6 +470,8 @@ class ControlLoop:
         x.now_ns = now
         self.ticks += 1
         self.last_tick_ns = now
+        if not self.bus.healthy and self._reconnect_nowait is not None:
+            self._reconnect_nowait()  # adopts a bus the worker has reopened; never blocks
         self._receive(now)
         if self.requests:
             self._apply_requests(now)
@@ -574,10 +585,6 @@ class ControlLoop:
             self._send_diag()
         if t % self._publish_every == 0:
             self._publish(now)
-        if not self.bus.healthy and t % 100 == 0:
-            reconnect = getattr(self.bus, "reconnect", None)
-            if reconnect is not None:
-                reconnect(now * 1e-9)
 
     # -- pieces -----------------------------------------------------------------------------
     def _safe_valve(self, mode: Mode) -> tuple[float, int]:

@@ -133,6 +133,7 @@ class Service:
         logq = LogQueue()
         logq.start(self._sink)
         bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+        bus.reconnect_in_background()  # from this (non-real-time) thread; bus.close() stops it
         if not bus.healthy:  # the loop reports it as the bus fault and keeps retrying
             log.warning("bus_down", interface=cfg.can.interface, error=bus.last_error)
         clock = RealClock(spin_ns=cfg.loop.spin_us * 1000)

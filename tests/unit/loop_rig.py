@@ -71,6 +71,7 @@ class Rig:
         *,
         servo: FinServo | None = None,
         bus_wrapper: Any = None,
+        opener: Any = None,
     ) -> None:
         self.channel = f"rig-{next(_channels)}"
         tree = {
@@ -81,7 +82,7 @@ class Rig:
         self.cfg = service_config_from(tree, overrides)
         self.codec = Codec()
         self.servo = servo or build_fin_servo(self.cfg.controller.name, controller_config(self.cfg))
-        bus = ManagedBus(bus_config(self.cfg), receive=LOOP_INPUTS, codec=self.codec)
+        bus = ManagedBus(bus_config(self.cfg), receive=LOOP_INPUTS, codec=self.codec, opener=opener)
         self.bus = bus_wrapper(bus) if bus_wrapper else bus
         self.clock = FakeClock()
         self.loop = ControlLoop(self.cfg, self.servo, self.bus, self.codec, self.clock)

@@ -8,6 +8,7 @@ import random
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -246,6 +247,97 @@ def test_vanished_device_goes_down_at_once_and_reconnect_backs_off() -> None:
     assert bus.reconnect(10.55) and bus.healthy  # attempt 4 succeeds
     assert bus.reconnects == 1 and bus.open_failures == 3
     assert bus.send(_fin(codec, 1.0)) and len(opened[-1].sent) == 1
+
+
+def test_background_reconnect_keeps_the_backoff_and_the_owner_only_adopts() -> None:
+    """The worker's part (work) opens with the backoff; the owner's poll never opens."""
+    codec = Codec()
+    opened: list[_ScriptedBus] = []
+    failures = [OSError(errno.ENODEV, "No such device")] * 2
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        if opened and failures:
+            raise failures.pop(0)
+        opened.append(_ScriptedBus())
+        return opened[-1]
+
+    cfg = BusConfig(reconnect_initial_s=0.1, reconnect_max_s=0.25)
+    bus = ManagedBus(cfg, opener=opener)
+    rc = bus.reconnect_in_background(clock=lambda: 0.0, thread=False)
+    bus._error(OSError(errno.EIO, "Input/output error"))  # the device vanished
+    assert not bus.healthy and opened[0].closed
+    for _ in range(3):
+        assert not bus.reconnect_nowait()  # the owner: no open attempt, ever
+    assert bus.open_failures == 0 and len(opened) == 1
+    assert not rc.work(10.0) and bus.next_attempt_s == pytest.approx(10.1)  # attempt 1 fails
+    assert not rc.work(10.05) and bus.open_failures == 1  # backoff not expired: no attempt
+    assert not rc.work(10.1) and bus.next_attempt_s == pytest.approx(10.3)  # attempt 2 fails
+    assert rc.work(10.3) and len(opened) == 2  # attempt 3 opens: waiting for the owner
+    assert not bus.healthy and bus.send(_fin(codec, 0.0)) is False  # not yet adopted
+    assert rc.work(10.4) and len(opened) == 2  # no second bus while one waits
+    assert bus.reconnect_nowait() and bus.healthy and bus.reconnects == 1
+    assert bus.send(_fin(codec, 1.0)) and len(opened[1].sent) == 1
+    assert not rc.work(10.5) and len(opened) == 2  # healthy: nothing to do
+    bus.close()
+    assert opened[1].closed and bus.reconnector is None
+
+
+def test_background_reconnect_thread_opens_while_the_owner_keeps_going() -> None:
+    """A slow open (blocked here until released) never holds up the owner's calls."""
+    entered, release = threading.Event(), threading.Event()
+    opened: list[_ScriptedBus] = []
+    owner = threading.get_ident()
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        if opened:
+            assert threading.get_ident() != owner  # never on the owner's thread
+            entered.set()
+            assert release.wait(5.0)
+        opened.append(_ScriptedBus())
+        return opened[-1]
+
+    bus = ManagedBus(BusConfig(reconnect_initial_s=0.001), opener=opener)
+    rc = bus.reconnect_in_background()
+    bus._error(OSError(errno.EIO, "Input/output error"))
+    msg = _fin(Codec(), 0.0)
+    assert not bus.reconnect_nowait()  # wakes the worker
+    assert entered.wait(5.0)
+    for _ in range(200):  # the worker is blocked inside the open meanwhile
+        assert not bus.reconnect_nowait()
+        bus.send(msg)
+    assert bus.send_failures == 200 and len(opened) == 1 and not release.is_set()
+    release.set()
+    deadline = time.monotonic() + 5.0
+    while not bus.reconnect_nowait() and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert bus.healthy and bus.reconnects == 1 and len(opened) == 2
+    bus.close()
+    assert rc.thread is not None and not rc.thread.is_alive()  # close stops the worker
+    assert opened[1].closed
+
+
+def test_stopping_the_worker_mid_open_closes_the_bus_it_opened() -> None:
+    entered, release = threading.Event(), threading.Event()
+    opened: list[_ScriptedBus] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        if opened:
+            entered.set()
+            assert release.wait(5.0)
+        opened.append(_ScriptedBus())
+        return opened[-1]
+
+    bus = ManagedBus(BusConfig(), opener=opener)
+    rc = bus.reconnect_in_background()
+    bus._error(OSError(errno.EIO, "Input/output error"))
+    assert not bus.reconnect_nowait()  # wakes the worker
+    assert entered.wait(5.0)
+    rc.stop(timeout_s=0.05)  # the open is still in progress
+    release.set()
+    rc.thread.join(5.0)
+    assert not rc.thread.is_alive() and len(opened) == 2 and opened[1].closed
+    assert not bus.reconnect_nowait() and not bus.healthy
+    bus.close()
 
 
 def test_open_failure_at_start_does_not_raise() -> None:

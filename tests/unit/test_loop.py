@@ -9,8 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
+import can
 import pytest
 
+from fincontroller.can.bus import BusConfig, open_bus
+from fincontroller.can.codec import LOOP_INPUTS
 from fincontroller.control.base import FinLoopTelemetry
 from fincontroller.control.fin import FinServo
 from fincontroller.control.registry import swash_pd_from_config
@@ -243,6 +246,48 @@ def test_bus_unhealthy_warning_then_trip() -> None:
     r.bus.force_unhealthy = False
     r.tick()
     assert r.request("reset").accepted
+    r.close()
+
+
+def test_a_down_bus_is_reopened_off_the_tick_and_swapped_in() -> None:
+    """Before: ``step()`` called ``bus.reconnect`` (a blocking python-can open, up to 24 ms
+    measured for serial) inside the tick every 100 ticks while the bus was down."""
+    in_tick = [False]
+    opens_in_tick: list[bool] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        opens_in_tick.append(in_tick[0])
+        return open_bus(cfg, LOOP_INPUTS, install_filters=False)
+
+    r = Rig(opener=opener)
+    step = r.loop.step
+
+    def traced_step(now: int, deadline: int | None = None) -> None:
+        in_tick[0] = True
+        try:
+            step(now, deadline)
+        finally:
+            in_tick[0] = False
+
+    r.loop.step = traced_step  # type: ignore[method-assign]
+    active_rig(r)
+    r.loop.bus.bus.shutdown()  # the device goes away under the bus
+    r.tick(400)
+    r.flush()
+    assert opens_in_tick == [False], opens_in_tick  # the first open only; none in a tick
+    assert not r.loop.bus.healthy and r.mode is Mode.FAULT and "bus" in r.status()["faults"]
+    assert r.loop.bus.send_failures >= 400  # valve commands not sent while down
+    # the worker's part, run synchronously between two ticks (in the clock's sleep)
+    rc = r.loop.bus.reconnect_in_background(clock=lambda: r.clock.now_ns * 1e-9, thread=False)
+    r.clock.hooks.insert(0, lambda deadline: rc.work())
+    n_valve = len(r.valve)
+    r.tick(3)
+    r.flush()
+    assert opens_in_tick == [False, False] and r.loop.bus.reconnects == 1
+    assert r.loop.bus.healthy and len(r.valve) > n_valve  # swapped in: frames flow again
+    r.tick(5)
+    assert r.request("reset").accepted
+    active_rig(r)
     r.close()
 
 

@@ -2,7 +2,10 @@
 
 The order of :data:`FAULT_BITS` *is* the wire format of ``ControllerStatus.ActiveFaults``:
 bit ``i`` (value ``1 << i``) is ``FAULT_BITS[i]``. Append new names only at the end, and only
-while the DBC signal still has room (15 bits today); never reorder.
+while the DBC signal still has room (16 bits, all used today); never reorder.
+
+Bits 0..14 are the 15 faults of the issue; bit 15, ``internal``, is an exception in the
+controller's own code (the tick went to the safe state and FAULT latched).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ FAULT_BITS: tuple[str, ...] = (
     "overrun",
     "non_finite",
     "bus",
+    "internal",
 )
 
 #: name -> bit value (``1 << index``)

@@ -407,7 +407,7 @@ class ControlLoop:
         return deadline
 
     def _tick_failed(self, exc: Exception) -> None:
-        """Last resort for an exception anywhere in a tick: safe state, latch FAULT.
+        """Last resort for an exception anywhere in a tick: safe state, FAULT and ``internal``.
 
         The tick is abandoned where it raised; its valve command is the safe state of FAULT
         (neutral; with ``swash_zero`` the PD to 0°, restarted from the measured swashplate,
@@ -420,6 +420,7 @@ class ControlLoop:
         self._safe_running = False
         was = self.modes.mode
         self.modes.trip()
+        self.sup.internal_error(self.x.now_ns)  # the `internal` fault bit, latched
         valve, enable = 0.0, 0
         if self._safe_swash:
             try:

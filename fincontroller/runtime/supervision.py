@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 from fincontroller.faults import FAULT_BITS
 
-#: the 15 faults, in the order of the fault bits of ControllerStatus.ActiveFaults
+#: the faults, in the order of the fault bits of ControllerStatus.ActiveFaults: the 15 of
+#: the issue, then ``internal`` (raised by the loop through :meth:`Supervisor.internal_error`)
 FAULT_NAMES: tuple[str, ...] = FAULT_BITS
 
 
@@ -183,6 +184,7 @@ class Supervisor:
             self._overrun,
             self._nan,
             self._bus,
+            self._internal,
         ) = self.faults
         self._fin_timeout_ns = _ns(limits.fin_timeout_s)
         self._swash_timeout_ns = _ns(limits.swash_timeout_s)
@@ -229,6 +231,14 @@ class Supervisor:
         """Clear the latches (call only when :meth:`trip_cause` is None)."""
         for f in self.faults:
             f.latched = False
+
+    def internal_error(self, now_ns: int) -> None:
+        """An exception in the controller's own code this tick: ``internal`` trips (latched).
+
+        The condition lasts until the next :meth:`update` (a tick that got as far as
+        supervision), so a reset in the tick right after the error is refused.
+        """
+        self._set(self._internal, Level.TRIP, now_ns)
 
     # -- the per-tick evaluation ------------------------------------------------------------
     def _set(self, f: FaultState, level: Level, now: int) -> None:
@@ -387,4 +397,5 @@ class Supervisor:
         if self.hpu_stale:  # HPU status missing: the pressure and oil checks are blind
             bus_level = Level.TRIP
         set_(self._bus, bus_level, now)
+        set_(self._internal, Level.NONE, now)  # set by internal_error(); latched until reset
         return self.new_trip

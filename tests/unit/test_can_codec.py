@@ -85,10 +85,11 @@ def test_cycle_times_and_priorities() -> None:
 
 def test_fault_bitmask_matches_dbc_width() -> None:
     sig = CODEC.db.get_message_by_name("ControllerStatus").get_signal_by_name("ActiveFaults")
-    assert len(FAULT_BITS) == sig.length == 15
-    assert len(set(FAULT_BITS)) == 15
+    assert len(FAULT_BITS) == sig.length == 16
+    assert len(set(FAULT_BITS)) == 16
     assert faults_to_mask(["fin_sensor_timeout"]) == 1
     assert faults_to_mask(["bus"]) == 1 << 14
+    assert faults_to_mask(["internal"]) == 1 << 15  # appended: the 15 keep their bits
     assert mask_to_faults(faults_to_mask(["bus", "solver"])) == ("solver", "bus")
 
 

@@ -327,8 +327,45 @@ def test_exception_anywhere_in_a_tick_is_neutral_and_fault_not_a_dead_loop() -> 
     r.bus.raise_ticks = 1
     r.tick()
     assert [f["tick_errors"] for e, f in r.events if e == "tick_error"] == [1, 29]
+    r.tick()  # a clean tick: the `internal` fault's cause is gone
     assert r.request("reset").accepted
     active_rig(r)
+    r.close()
+
+
+def test_an_exception_in_a_tick_is_the_internal_fault_on_can_and_in_finctl() -> None:
+    """Before: FAULT latched with no fault bit on CAN and no name in status/faults."""
+    from fincontroller import finctl
+    from fincontroller.faults import FAULT_MASK, mask_to_faults
+
+    r = Rig(bus_wrapper=RaisingBus)
+    active_rig(r)
+    r.bus.raise_ticks = 1
+    r.tick()
+    assert r.mode is Mode.FAULT
+    r.tick(20)
+    r.flush()
+    active = r.status_frames[-1]["ActiveFaults"]
+    assert active == FAULT_MASK["internal"] == 1 << 15, mask_to_faults(int(active))
+    s = r.status()
+    assert s["faults"] == ["internal"] and s["fault_counts"] == {"internal": 1}
+    assert "internal" in finctl.format_status(s)
+    detail = r.loop.faults_detail()["faults"]["internal"]
+    assert detail["latched"] and detail["trips"] == 1 and detail["first_seen_s"] is not None
+    row = [
+        ln for ln in finctl.format_faults(r.loop.faults_detail()).splitlines() if "internal" in ln
+    ]
+    assert row and row[0].split()[-1] == "yes", row  # latched
+    # only a reset clears it: refused in the tick right after an error, then accepted
+    r.bus.raise_ticks = 1
+    r.tick()
+    refused = r.request("reset")
+    assert not refused.accepted and "internal" in refused.reason
+    assert r.request("reset").accepted and r.mode is Mode.STANDBY
+    r.tick(20)
+    r.flush()
+    assert r.status_frames[-1]["ActiveFaults"] == 0 and r.status()["faults"] == []
+    assert r.status()["fault_counts"] == {"internal": 2}
     r.close()
 
 

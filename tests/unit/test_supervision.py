@@ -49,8 +49,25 @@ class Rig:
         return self.sup.by_name[name].level
 
 
-def test_names_are_the_fifteen_of_the_issue() -> None:
-    assert len(FAULT_NAMES) == 15 and len(set(FAULT_NAMES)) == 15
+def test_names_are_the_fifteen_of_the_issue_then_internal() -> None:
+    assert FAULT_NAMES[:15] == (
+        "fin_sensor_timeout",
+        "swash_sensor_timeout",
+        "fin_sensor_e2e",
+        "swash_sensor_e2e",
+        "fin_out_of_range",
+        "follow_up",
+        "over_travel",
+        "hpu_overpressure",
+        "charge_pressure_low",
+        "oil_temperature_high",
+        "oil_level_low",
+        "solver",
+        "overrun",
+        "non_finite",
+        "bus",
+    )
+    assert FAULT_NAMES[15:] == ("internal",) and len(set(FAULT_NAMES)) == 16
     try:
         from fincontroller.faults import FAULT_BITS
     except ImportError:
@@ -312,3 +329,18 @@ def test_counter_counts_occurrences_not_ticks() -> None:
     assert f.count == 3 and f.trips == 0
     d = f.as_dict()
     assert d["count"] == 3 and d["level"] == "none" and d["first_seen_ns"] == 1 * MS
+
+
+def test_internal_error_trips_latches_and_only_a_reset_clears_it() -> None:
+    r = Rig()
+    r.tick(10)
+    r.sup.internal_error(r.x.now_ns)
+    f = r.sup.by_name["internal"]
+    assert f.latched and f.level is Level.TRIP and f.count == 1 and f.trips == 1
+    assert r.sup.trip_cause() == "internal"  # until a tick gets through to supervision
+    assert r.sup.bits() == 1 << 15
+    assert r.tick(5) == []  # the condition is gone, the latch stays
+    assert f.level is Level.NONE and f.latched and r.sup.bits() == 1 << 15
+    assert r.sup.trip_cause() is None
+    r.sup.reset()
+    assert r.sup.bits() == 0 and r.sup.active() == []

@@ -1,9 +1,10 @@
 """Issue 3 targets for the ESO-based MPC, through ``hil.sim.simulate`` on the calibrated plant.
 
-Every run has sensor noise on (0.02° on both sensors, seed 0) and uses the controller's
-default configuration: the same defaults must serve every scenario and every plant variant
-(bulk modulus 0.5–1.0 GPa, fin inertia ±20 %, pump leakage ×0.5–2). Two cases miss a target
-with the defaults; they are marked ``xfail(strict=True)`` with the measured figure, so the
+Every run has sensor noise on (0.02° on both sensors, seed 0) unless its name says otherwise
+(``step-0-40`` is also run without noise, as the plain CLI command runs it) and uses the
+controller's default configuration: the same defaults must serve every scenario and every plant
+variant (bulk modulus 0.5–1.0 GPa, fin inertia ±20 %, pump leakage ×0.5–2). Cases that miss a
+target with the defaults are marked ``xfail(strict=True)`` with the measured figure, so the
 suite records the failure honestly and turns red if they start passing unnoticed.
 """
 
@@ -31,16 +32,23 @@ KNOWN_MISSES = {
     ("step-0-40", "inertia-1200"): "steady-state error 0.085° > 0.05° (stick-slip hunting)",
     ("park", "leakage-x2"): "overshoot 0.66 % > 0.5 %",
 }
+# Without sensor noise (no dither): the fin first sticks 0.10–0.36° short and every corrective
+# break-away slips past the target by about the elastic slip (docs/tuning.md, "Stiction").
+KNOWN_MISSES_NO_NOISE = {
+    ("step-0-40", "nominal"): "steady-state error 0.073° > 0.05° (stick-slip hunting)",
+    ("step-0-40", "bulk-1.0GPa"): "steady-state error 0.131° > 0.05° (stick-slip hunting)",
+    ("step-0-40", "inertia-800"): "steady-state error 0.187° > 0.05° (stick-slip hunting)",
+}
 
 
-def run(scenario: str, variant: str) -> dict:
-    return simulate(scenario, "mpc", plant_overrides=VARIANTS[variant], noise_deg=NOISE).metrics
+def run(scenario: str, variant: str, noise: float | None = NOISE) -> dict:
+    return simulate(scenario, "mpc", plant_overrides=VARIANTS[variant], noise_deg=noise).metrics
 
 
-def cases(scenario: str):
+def cases(scenario: str, misses: dict = KNOWN_MISSES):
     out = []
     for v in VARIANTS:
-        reason = KNOWN_MISSES.get((scenario, v))
+        reason = misses.get((scenario, v))
         marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
         out.append(pytest.param(v, marks=marks, id=v))
     return out
@@ -49,6 +57,16 @@ def cases(scenario: str):
 @pytest.mark.parametrize("variant", cases("step-0-40"))
 def test_step_0_40(variant):
     m = run("step-0-40", variant)
+    assert m["settling_time_s"] is not None and m["settling_time_s"] <= 0.70
+    assert m["overshoot_pct"] <= 0.5
+    assert m["steady_state_error_deg"] <= 0.05
+
+
+@pytest.mark.parametrize("variant", cases("step-0-40", KNOWN_MISSES_NO_NOISE))
+def test_step_0_40_without_noise(variant):
+    """As ``fin-hil sim step-0-40 --controller mpc`` runs it: no sensor noise to dither the
+    bearing stiction."""
+    m = run("step-0-40", variant, noise=None)
     assert m["settling_time_s"] is not None and m["settling_time_s"] <= 0.70
     assert m["overshoot_pct"] <= 0.5
     assert m["steady_state_error_deg"] <= 0.05

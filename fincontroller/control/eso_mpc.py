@@ -104,8 +104,9 @@ class EsoMpcLaw:
     def _swash_ref(self, j: int) -> float:
         """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
         e, acc = self.eq17, self._acc
-        jerk = (acc[j + 1] - acc[j]) / self.ts_s
-        return (jerk + e.a3 * acc[j] + e.a2 * self._omega[j]) / e.b
+        a_j = acc.item(j)  # .item(): Python floats, not numpy scalars, for the arithmetic
+        jerk = (acc.item(j + 1) - a_j) / self.ts_s
+        return (jerk + e.a3 * a_j + e.a2 * self._omega.item(j)) / e.b
 
     def _cos_of(self, fin_angle_rad: float) -> float:
         if not self.kinematic:
@@ -171,12 +172,12 @@ class EsoMpcLaw:
             alpha[:-1] = alpha[1:]
             omega[:-1] = omega[1:]
             acc[:-1] = acc[1:]
-            alpha[-1], omega[-1], acc[-1] = self.td._advance(alpha[-2], omega[-2], cmd)
+            alpha[-1], omega[-1], acc[-1] = self.td._advance(alpha.item(-2), omega.item(-2), cmd)
         else:
             self.td.preview(cmd, alpha, omega, acc, rate, lim)
         self._preview_cmd = cmd if rate == 0.0 else math.nan
-        self.td.alpha = alpha[1]
-        self.td.omega = omega[1]
+        self.td.alpha = alpha.item(1)
+        self.td.omega = omega.item(1)
         # 2. ESO with the applied, saturated swashplate angle (eq. 30)
         u_app = swash_angle_rad
         if u_app > spec.u_max:
@@ -228,9 +229,9 @@ class EsoMpcLaw:
             # the preview moved by one step, so does the stacked reference: one new block
             xr[:-1] = xr[1:]
             last = xr[n - 1]
-            last[0] = alpha[n] - alpha[n - 1]
-            last[1] = omega[n] - omega[n - 1]
-            last[2] = acc[n] - acc[n - 1]
+            last[0] = alpha.item(n) - alpha.item(n - 1)
+            last[1] = omega.item(n) - omega.item(n - 1)
+            last[2] = acc.item(n) - acc.item(n - 1)
             if self.lagged:
                 s_new = self._swash_ref(n)
                 last[3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
@@ -284,8 +285,8 @@ class EsoMpcLaw:
         elif u < spec.u_min:
             u = spec.u_min
         self._u_prev = u
-        tel.planned_reference_rad = alpha[0]
-        tel.planned_rate_rad_s = omega[0]
+        tel.planned_reference_rad = alpha.item(0)
+        tel.planned_rate_rad_s = omega.item(0)
         tel.swash_setpoint_rad = u
         tel.disturbance_estimate = d
         tel.qp_iterations = sv.iterations

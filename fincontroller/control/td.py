@@ -123,22 +123,53 @@ class TrackingDifferentiator:
         extrapolated at the given rate, within ±``command_limit_rad``; fhan then tracks the
         moving target (z2 = ω* − rate). The planner's own state is not changed.
         """
+        # The planner step (_advance with fhan of eq. 21) inlined: the same operations in the
+        # same order, so the numbers are identical; ~2× faster than calling it per step.
         a = self.alpha
         w = self.omega
         n = alpha_out.shape[0] - 1
-        alpha_out[0] = a
-        omega_out[0] = w
         c = command_rad
         rate = command_rate_rad_s
         ts = self.ts
-        for j in range(n):
-            a, w, acc = self._advance(a, w, c, rate)
-            alpha_out[j + 1] = a
-            omega_out[j + 1] = w
-            acc_out[j] = acc
+        r0, h0 = self.r0, self.h0
+        d = r0 * h0 * h0
+        sqrt, cos = math.sqrt, math.cos
+        rate_limit, kinematic, floor = self.rate_limit, self.kinematic, self._cos_floor
+        a_list = [a]
+        w_list = [w]
+        acc_list = []
+        for _ in range(n):
+            a0 = h0 * (w - rate)
+            y = (a - c) + a0
+            a1 = sqrt(d * (d + 8.0 * abs(y)))
+            sy_ = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else 0.0)
+            a2 = a0 + sy_ * (a1 - d) * 0.5
+            sy = 1.0 if -d < y < d else (0.5 if (y == d or y == -d) else 0.0)
+            aa = (a0 + y - a2) * sy + a2
+            sa = 1.0 if -d < aa < d else (0.5 if (aa == d or aa == -d) else 0.0)
+            sg = 1.0 if aa > 0.0 else (-1.0 if aa < 0.0 else 0.0)
+            fh = -r0 * (aa / d - sg) * sa - r0 * sg
+            a_next = a + ts * w
+            w_next = w + ts * fh
+            if kinematic:
+                cs = cos(a_next)
+                lim = rate_limit / (cs if cs > floor else floor)
+            else:
+                lim = rate_limit
+            if w_next > lim:
+                w_next = lim
+            elif w_next < -lim:
+                w_next = -lim
+            acc_list.append((w_next - w) / ts)
+            a, w = a_next, w_next
+            a_list.append(a)
+            w_list.append(w)
             if rate != 0.0:
                 c += ts * rate
                 if c > command_limit_rad:
                     c, rate = command_limit_rad, 0.0
                 elif c < -command_limit_rad:
                     c, rate = -command_limit_rad, 0.0
+        alpha_out[:] = a_list
+        omega_out[:] = w_list
+        acc_out[:n] = acc_list

@@ -134,3 +134,23 @@ def test_fhan_equals_eq21_transcribed_literally():
     points += [(d, 0.0), (-d, 0.0), (0.0, 0.0), (d / 2, 0.0), (0.0, d / h0), (2 * d, -d / h0)]
     for x1, x2 in points:
         assert fhan(x1, x2, r0, h0) == pytest.approx(_literal_fhan(x1, x2, r0, h0), abs=1e-12)
+
+
+@pytest.mark.parametrize("kinematic", [True, False])
+def test_preview_with_a_moving_command_equals_stepping_the_planner(kinematic):
+    """The inlined preview roll gives the same numbers as _advance, command moving and clipped."""
+    td = TrackingDifferentiator(14.0, TS, 1.1, kinematic=kinematic, max_angle_rad=0.75)
+    for _ in range(10):
+        td.step(0.3)
+    n, rate, limit = 30, 0.9, 0.42
+    alpha, omega, acc = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n)
+    td.preview(0.3, alpha, omega, acc, rate, limit)
+    a, w, c, r = td.alpha, td.omega, 0.3, rate
+    assert (alpha[0], omega[0]) == (a, w)
+    for j in range(n):
+        a, w, ac = td._advance(a, w, c, r)
+        assert (alpha[j + 1], omega[j + 1], acc[j]) == (a, w, ac)
+        c += TS * r
+        if c > limit:
+            c, r = limit, 0.0
+    assert r == 0.0  # the command reached its limit inside the preview

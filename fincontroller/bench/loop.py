@@ -8,6 +8,9 @@ python-can ``virtual`` bus: that work happens in the clock's sleep before each d
 it only eats slack; if it ever made a tick late, that lateness is measured like any other.
 The CCU puts the loop in ZERO_SPEED and commands a ±20° sine (0.25 Hz), so the fin loop
 (``--controller``) really controls the plant throughout. Printed figures are measured.
+
+``--alloc [TICKS]`` instead traces what steady-state ticks allocate (:func:`measure_allocations`:
+tracemalloc, FakeClock, the plant node in lock-step).
 """
 
 from __future__ import annotations
@@ -50,13 +53,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="keep production supervision (a stall of the machine then latches FAULT and "
         "the fin loop stops running, so its timing is no longer measured)",
     )  # fmt: skip
+    p.add_argument(
+        "--alloc", type=int, nargs="?", const=2000, default=None, metavar="TICKS",
+        help="instead: what TICKS (2000) steady-state ticks allocate (tracemalloc, FakeClock)",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 class PlantNode:
     """The plant and its sensors/HPU/CCU on the other end of the virtual bus."""
 
-    def __init__(self, channel: str, tick_s: float, amplitude_deg: float = 20.0) -> None:
+    def __init__(
+        self, channel: str, tick_s: float, amplitude_deg: float = 20.0, *, lockstep: bool = False
+    ) -> None:
         from fincontroller.can.codec import Codec
         from hil.params import load_plant_params
         from hil.plant import FinEhssPlant
@@ -76,6 +85,8 @@ class PlantNode:
         self.amplitude_deg = amplitude_deg
         self.step_ns: list[int] = []
         self._next_slow_ns = 0
+        self.lockstep = lockstep  # HPU/CCU every 10th step, not on real time (FakeClock runs)
+        self.record = not lockstep  # step durations into step_ns (a list that grows)
 
     def step(self) -> None:
         t0 = time.perf_counter_ns()
@@ -90,7 +101,8 @@ class PlantNode:
         bus.send(self.swash.pack(p.swash_angle_rad / DEG))
         k = self.k
         now = time.monotonic_ns()
-        if now >= self._next_slow_ns:  # HPU/CCU free-run on real time, as real nodes do
+        if k % 10 == 0 if self.lockstep else now >= self._next_slow_ns:
+            # HPU/CCU free-run on real time, as real nodes do (lock-step: every 10 ms of plant)
             self._next_slow_ns = now + 10_000_000
             st = p.state
             bus.send(self.hpu.pack(0, 1, st.p_a_pa * 1e-6, st.p_b_pa * 1e-6, 1.5, 80, 40))
@@ -99,7 +111,8 @@ class PlantNode:
             mode = 4 if t >= 0.2 else 0  # ZERO_SPEED once the loop is out of INIT
             bus.send(self.ccu.pack(mode, cmd, 0.0, 0))
         self.k = k + 1
-        self.step_ns.append(time.perf_counter_ns() - t0)
+        if self.record:
+            self.step_ns.append(time.perf_counter_ns() - t0)
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -240,9 +253,176 @@ def run_bench(
     }
 
 
+class DeferredBus:
+    """A ManagedBus whose I/O happens outside the measured tick (for :func:`measure_allocations`).
+
+    ``prefetch()`` drains the real bus before the tick; in the tick ``drain`` hands those
+    frames over (list handling as ``ManagedBus.drain``: cleared, appended) and ``send`` keeps
+    a reference; ``flush()`` sends them on the real bus after the tick (the loop re-fills its
+    frames only in the next tick). What is traced in the tick is then the loop's own code.
+    """
+
+    def __init__(self, bus: Any) -> None:
+        self.bus = bus
+        self.healthy = True
+        self._pre: list[can.Message] = []
+        self._into: list[can.Message] | None = None
+        self._tx: list[can.Message | None] = [None] * 16
+        self._n = 0
+
+    def prefetch(self) -> None:
+        """Drain the real bus; release the loop's previous frames (not freed in the tick)."""
+        if self._into is not None:
+            self._into.clear()
+        self.bus.drain(64, self._pre)
+
+    def drain(self, max_frames: int, into: list[can.Message] | None = None) -> list[can.Message]:
+        out = into if into is not None else []
+        self._into = into
+        out.clear()
+        for msg in self._pre:
+            out.append(msg)
+        return out
+
+    def send(self, msg: can.Message) -> bool:
+        self._tx[self._n] = msg
+        self._n += 1
+        return True
+
+    def flush(self) -> None:
+        for i in range(self._n):
+            self.bus.send(self._tx[i])
+            self._tx[i] = None
+        self._n = 0
+
+
+def measure_allocations(
+    ticks: int = 2000,
+    controller: str = "pid1",
+    overrides: list[str] | tuple[str, ...] = (),
+    *,
+    deferred: bool = False,
+) -> dict[str, Any]:
+    """What the loop's steady-state ticks allocate (tracemalloc), in lock-step on FakeClock.
+
+    The daemon's loop runs against the virtual bus with the hil plant node in lock-step, in
+    ZERO_SPEED tracking the node's sine, with production supervision. After 1.5 s of warm-up,
+    for each of ``ticks`` ticks: the node steps (not measured), then ``ControlLoop.cycle``
+    runs traced. Per tick: ``peak_bytes`` = traced peak above the tick's start (what the
+    tick's temporaries need at once). ``blocks_grown`` = traced blocks alive at the end minus
+    at the start of the measured ticks (a tick that keeps anything grows it with ``ticks``).
+    With ``deferred`` the bus I/O is done outside the traced tick (:class:`DeferredBus`): the
+    loop's own code, without python-can's. The GC is disabled while measuring.
+    """
+    import gc
+    import tracemalloc
+    from array import array
+
+    from fincontroller.can.bus import ManagedBus
+    from fincontroller.can.codec import LOOP_INPUTS, Codec
+    from fincontroller.control.registry import build_fin_servo
+    from fincontroller.runtime.loop import ControlLoop, FakeClock, percentiles_us
+    from fincontroller.service_config import bus_config, controller_config, service_config_from
+
+    rate_hz = 1000
+    channel = f"bench-alloc-{os.getpid()}"
+    tree = {
+        "can": {"interface": "virtual", "channel": channel},
+        "service": {"socket": "/nonexistent/bench.sock"},
+        "loop": {"rate_hz": rate_hz, "fin_rate_hz": rate_hz // 5, "history_ticks": 1000},
+    }
+    cfg = service_config_from(tree, list(overrides))
+    servo = build_fin_servo(controller, controller_config(cfg))
+    codec = Codec(cfg.can.dbc)
+    real_bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+    bus = DeferredBus(real_bus) if deferred else real_bus
+    node = PlantNode(channel, 1.0 / rate_hz, lockstep=True)
+    clock = FakeClock()
+    loop = ControlLoop(cfg, servo, bus, codec, clock)
+    prefetch = bus.prefetch if deferred else _nothing
+    flush = bus.flush if deferred else _nothing
+    loop.warm_up()
+    loop.start()
+    deadline = clock.monotonic_ns() + loop.period_ns
+    for _ in range(1500):  # INIT -> STANDBY -> ZERO_SPEED, the sine running
+        node.step()
+        prefetch()
+        deadline = loop.cycle(deadline)
+        flush()
+    mode0 = loop.modes.mode.name
+    peak = array("q", bytes(8 * ticks))
+    trace = tracemalloc.get_traced_memory
+    gc.disable()
+    tracemalloc.start(1)
+    try:
+        blocks0 = _traced_blocks(tracemalloc.take_snapshot())
+        for k in range(ticks):
+            node.step()
+            prefetch()
+            cur0 = trace()[0]
+            tracemalloc.reset_peak()
+            deadline = loop.cycle(deadline)
+            top = trace()[1]
+            flush()
+            peak[k] = top - cur0
+        while node.bus.recv(timeout=0) is not None:  # what the last tick sent is not kept
+            pass
+        blocks1 = _traced_blocks(tracemalloc.take_snapshot())
+    finally:
+        tracemalloc.stop()
+        gc.enable()
+    mode1 = loop.modes.mode.name
+    loop.log.drain(lambda e, f: None)
+    node.close()
+    real_bus.close()
+
+    def pct(a: array) -> dict[str, float | None]:  # percentiles_us works in ns -> µs
+        p = percentiles_us([v * 1000 for v in a])
+        return {k: None if v is None else round(v) for k, v in p.items()}
+
+    return {
+        "controller": controller,
+        "ticks": ticks,
+        "mode": mode1 if mode1 == mode0 else f"{mode0} -> {mode1}",
+        "faults": loop.status()["faults"],
+        "peak_bytes": pct(peak),
+        "blocks_grown": blocks1 - blocks0,
+    }
+
+
+def _nothing() -> None:
+    pass
+
+
+def _traced_blocks(snapshot: Any) -> int:
+    """Blocks traced in ``snapshot``, tracemalloc's own bookkeeping left out."""
+    import tracemalloc
+
+    own = snapshot.filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
+    return sum(stat.count for stat in own.statistics("filename"))
+
+
 def main(args: argparse.Namespace) -> int:
     from fincontroller.settings import ConfigError
 
+    if args.alloc is not None:
+        try:
+            res = {
+                kind: measure_allocations(
+                    max(1, args.alloc),
+                    args.controller or "pid1",
+                    args.overrides,
+                    deferred=kind == "loop_own_code",
+                )
+                for kind in ("loop_own_code", "with_virtual_bus")
+            }
+        except (ConfigError, ValueError) as exc:
+            print(f"fincontroller bench loop: {exc}", file=sys.stderr)
+            return 2
+        print(
+            json.dumps(res) if args.json else "\n".join(_alloc_text(k, r) for k, r in res.items())
+        )
+        return 0
     try:
         out = run_bench(
             args.rate_hz,
@@ -279,3 +459,13 @@ def main(args: argparse.Namespace) -> int:
     if out["supervision_overrides"]:
         print(f"bench supervision overrides: {' '.join(out['supervision_overrides'])}")
     return 0
+
+
+def _alloc_text(kind: str, r: dict[str, Any]) -> str:
+    p = r["peak_bytes"]
+    what = "the loop's own code (bus I/O outside)" if kind == "loop_own_code" else "virtual bus"
+    return (
+        f"{r['ticks']} steady-state ticks, {what} ({r['controller']}, {r['mode']}, faults "
+        f"{r['faults'] or 'none'}): traced peak above the tick's start bytes  p50 {p['p50']}  "
+        f"p99 {p['p99']}  max {p['max']};  blocks grown over the ticks {r['blocks_grown']}"
+    )

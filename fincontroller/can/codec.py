@@ -79,6 +79,15 @@ def crc8_sae_j1850(data: bytes | bytearray) -> int:
     return crc8_update(CRC8_INIT, data) ^ CRC8_XOROUT
 
 
+def _payload_crc(seed: int, payload: bytes | bytearray) -> int:
+    """CRC of ``payload[1:]`` from the register ``seed`` (indexing: no slice, no view)."""
+    table = _CRC8_TABLE
+    crc = seed
+    for i in range(1, len(payload)):
+        crc = table[crc ^ payload[i]]
+    return crc ^ CRC8_XOROUT
+
+
 def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
     """E2E CRC of a frame: data ID (frame ID low, high byte) then ``payload[1:]``."""
     crc = crc8_update(CRC8_INIT, (frame_id & 0xFF, (frame_id >> 8) & 0xFF))
@@ -152,6 +161,10 @@ class FrameLayout:
     cycle_time_s: float
     signals: tuple[SignalLayout, ...]
     crc_seed: int  # CRC register after the two data-ID bytes
+    #: ``AliveCounter`` then the signal names: the order of decoded value lists
+    value_names: tuple[str, ...] = ()
+    #: per signal ``(start, mask, sign bit or 0, 1 << length, scale, offset)`` for unpacking
+    unpack_fields: tuple[tuple[int, int, int, int, float, float], ...] = ()
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -203,6 +216,11 @@ def _compile(msg: cantools.database.Message) -> FrameLayout:
         cycle_time_s=msg.cycle_time / 1000.0,
         signals=tuple(out),
         crc_seed=seed,
+        value_names=(COUNTER_SIGNAL, *(s.name for s in out)),
+        unpack_fields=tuple(
+            (s.start, s.mask, s.raw_max + 1 if s.signed else 0, s.mask + 1, s.scale, s.offset)
+            for s in out
+        ),
     )
 
 
@@ -229,26 +247,34 @@ def _pack(layout: FrameLayout, values: Mapping[str, float], counter: int, strict
             raw = s.raw_max
         word |= (raw & s.mask) << s.start
     payload = bytearray(word.to_bytes(layout.length, "little"))
-    payload[0] = crc8_update(layout.crc_seed, memoryview(payload)[1:]) ^ CRC8_XOROUT
+    payload[0] = _payload_crc(layout.crc_seed, payload)
     return bytes(payload)
+
+
+def _unpack_into(fields: tuple, data: bytes | bytearray, out: list) -> None:
+    """``out[0]`` = ``AliveCounter``, ``out[1:]`` = physical values in DBC signal order."""
+    word = int.from_bytes(data, "little")
+    out[0] = (word >> 8) & 0xF
+    i = 1
+    for start, mask, sign, full, scale, offset in fields:
+        raw = (word >> start) & mask
+        if raw & sign:
+            raw -= full
+        out[i] = raw * scale + offset
+        i += 1
 
 
 def _unpack(layout: FrameLayout, data: bytes | bytearray) -> dict[str, float]:
     """Physical values (and ``AliveCounter``) of a payload already checked for length/CRC."""
-    word = int.from_bytes(data, "little")
-    out: dict[str, float] = {COUNTER_SIGNAL: (word >> 8) & 0xF}
-    for s in layout.signals:
-        raw = (word >> s.start) & s.mask
-        if s.signed and raw >> (s.length - 1):
-            raw -= 1 << s.length
-        out[s.name] = raw * s.scale + s.offset
-    return out
+    out: list = [0] * len(layout.value_names)
+    _unpack_into(layout.unpack_fields, data, out)
+    return dict(zip(layout.value_names, out, strict=True))
 
 
 def _check(layout: FrameLayout, data: bytes | bytearray) -> None:
     if len(data) != layout.length:
         raise E2EError(layout.name, "length", f"DLC {len(data)}, expected {layout.length}")
-    crc = crc8_update(layout.crc_seed, memoryview(data)[1:]) ^ CRC8_XOROUT
+    crc = _payload_crc(layout.crc_seed, data)
     if crc != data[0]:
         raise E2EError(layout.name, "crc", f"got 0x{data[0]:02X}, computed 0x{crc:02X}")
 
@@ -388,13 +414,43 @@ class FrameEncoder:
 
         Non-finite values raise ``ValueError`` (the caller must never send NaN).
         """
+        payload = bytearray(self._word(values).to_bytes(self.length, "little"))
+        self._seal(payload)
+        return can.Message(
+            arbitration_id=self.frame_id, data=payload, is_extended_id=False, check=False
+        )
+
+    def message(self) -> can.Message:
+        """A frame of this message (zero payload) to re-fill with :meth:`refill`."""
+        return can.Message(
+            arbitration_id=self.frame_id,
+            data=bytearray(self.length),
+            is_extended_id=False,
+            check=False,
+        )
+
+    def refill(self, msg: can.Message, *values: float) -> can.Message:
+        """As :meth:`pack`, writing the payload into ``msg`` (from :meth:`message`) in place.
+
+        For a sender that keeps one frame per message: the transports copy or serialise a
+        frame on ``send`` (python-can ``virtual`` deep-copies it per receiver, ``serial``
+        and ``socketcan`` serialise it), so re-filling it afterwards changes nothing sent.
+        """
+        data = msg.data
+        data[:] = self._word(values).to_bytes(self.length, "little")  # same length: in place
+        self._seal(data)
+        return msg
+
+    def _word(self, values: tuple[float, ...]) -> int:
+        """The payload as an integer (CRC byte 0), with the next alive counter."""
         if len(values) != len(self._fields):
             raise ValueError(f"{self.name}: expected {len(self._fields)} values")
         word = self._counter << 8
+        isfinite = math.isfinite
         for phys, (start, mask, scale, offset, lo, hi, rlo, rhi) in zip(
             values, self._fields, strict=True
         ):
-            if phys != phys or phys in (math.inf, -math.inf):
+            if not isfinite(phys):
                 raise ValueError(f"{self.name}: non-finite value {phys!r}")
             if phys < lo:
                 phys = lo
@@ -407,15 +463,11 @@ class FrameEncoder:
                 raw = rhi
             word |= (raw & mask) << start
         self._counter = (self._counter + 1) & 0xF
-        payload = bytearray(word.to_bytes(self.length, "little"))
-        table = _CRC8_TABLE
-        crc = self._crc_seed
-        for i in range(1, self.length):
-            crc = table[crc ^ payload[i]]
-        payload[0] = crc ^ CRC8_XOROUT
-        return can.Message(
-            arbitration_id=self.frame_id, data=payload, is_extended_id=False, check=False
-        )
+        return word
+
+    def _seal(self, payload: bytearray) -> None:
+        """Write the CRC into byte 0."""
+        payload[0] = _payload_crc(self._crc_seed, payload)
 
 
 class FrameDecoder:
@@ -423,14 +475,30 @@ class FrameDecoder:
 
     ``decode(msg)`` returns ``None`` for any other ID *without decoding it*, so unneeded
     frames cost one dict look-up. E2E length/CRC failures raise :class:`E2EError`.
+    ``decode_into(msg)`` is the same without a new dict per frame: it writes into one list
+    per message, preallocated here (``AliveCounter`` at 0, then the signals in DBC order;
+    :meth:`index` gives a signal's position).
     """
 
-    __slots__ = ("_by_id", "ids", "names")
+    __slots__ = ("_by_id", "_slots", "ids", "names")
 
     def __init__(self, layouts: Iterable[FrameLayout]) -> None:
         self._by_id = {lay.frame_id: lay for lay in layouts}
         self.ids = frozenset(self._by_id)
         self.names = tuple(lay.name for lay in self._by_id.values())
+        self._slots = {
+            fid: (lay, lay.unpack_fields, [0] * len(lay.value_names))
+            for fid, lay in self._by_id.items()
+        }
+
+    def index(self, name: str, signal: str) -> int:
+        """Position of ``signal`` of message ``name`` in the list of :meth:`decode_into`."""
+        for lay in self._by_id.values():
+            if lay.name == name:
+                if signal in lay.value_names:
+                    return lay.value_names.index(signal)
+                raise KeyError(f"{name}: no signal {signal!r}")
+        raise KeyError(f"decoder has no message {name!r}")
 
     def decode(self, msg: can.Message) -> tuple[str, dict[str, float]] | None:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
@@ -441,6 +509,22 @@ class FrameDecoder:
         data = msg.data
         _check(layout, data)
         return layout.name, _unpack(layout, data)
+
+    def decode_into(self, msg: can.Message) -> list | None:
+        """The message's value list, overwritten with this frame; None for another ID.
+
+        The list is reused by the next frame of the same message: copy what must last.
+        """
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            return None
+        slot = self._slots.get(msg.arbitration_id)
+        if slot is None:
+            return None
+        layout, fields, out = slot
+        data = msg.data
+        _check(layout, data)
+        _unpack_into(fields, data, out)
+        return out
 
 
 class CounterMonitor:

@@ -266,8 +266,28 @@ class ControlLoop:
         self.lateness = Ring(cfg.loop.history_ticks)
         self.fin_step = Ring(cfg.loop.history_ticks)
         self.tick_work = Ring(cfg.loop.history_ticks)  # start to end of each tick
-        self._decoder = codec.decoder(LOOP_INPUTS)
+        self._decoder = dec = codec.decoder(LOOP_INPUTS)
         self._ids = {name: codec.frame_id(name) for name in LOOP_INPUTS}
+        self._names = {fid: name for name, fid in self._ids.items()}
+        # positions of the signals the tick reads in the decoder's value lists
+        self._i_fin = dec.index("FinAngleSensor", "FinAngle")
+        self._i_swash = dec.index("SwashAngleSensor", "SwashAngle")
+        self._i_hpu = tuple(
+            dec.index("HpuStatus", sig)
+            for sig in (
+                "LinePressureA",
+                "LinePressureB",
+                "ChargePressure",
+                "OilLevel",
+                "OilTemperature",
+                "MotorRunning",
+                "FilterClogged",
+            )
+        )
+        self._i_ccu = tuple(
+            dec.index("CcuCommand", sig)
+            for sig in ("FinAngleCommand", "ShipSpeed", "ModeRequest", "FaultReset")
+        )
         self._counters = CounterMonitor()
         self._last_any: dict[int, int] = {}
         self._silence_ns = {
@@ -284,6 +304,12 @@ class ControlLoop:
         self._status = codec.encoder("ControllerStatus")
         self._diag = codec.encoder("ControllerDiagnostics")
         self._heartbeat = codec.encoder("ControllerHeartbeat")
+        # one frame per message, re-filled in place (FrameEncoder.refill: the transports copy
+        # or serialise a frame on send), so no can.Message is built per tick
+        self._valve_msg = self._valve.message()
+        self._status_msg = self._status.message()
+        self._diag_msg = self._diag.message()
+        self._heartbeat_msg = self._heartbeat.message()
         tick_s = 1.0 / cfg.loop.rate_hz
         self._status_every = max(1, round(codec.cycle_time_s("ControllerStatus") / tick_s))
         self._diag_every = max(1, round(codec.cycle_time_s("ControllerDiagnostics") / tick_s))
@@ -429,7 +455,7 @@ class ControlLoop:
                 valve, enable = 0.0, 0
                 self._safe_running = False
         self.valve_a = valve
-        self.bus.send(self._valve.pack(enable, valve * 1000.0))
+        self.bus.send(self._valve.refill(self._valve_msg, enable, valve * 1000.0))
         if self._last_error_log_tick < 0 or self.ticks - self._last_error_log_tick >= self._hz:
             self._last_error_log_tick = self.ticks
             self.log.put(
@@ -448,7 +474,7 @@ class ControlLoop:
         self.valve_a = 0.0
         self._servo_running = False
         for _ in range(3):  # repeat: a lost frame must not leave the valve energised
-            self.bus.send(self._valve.pack(0, 0.0))
+            self.bus.send(self._valve.refill(self._valve_msg, 0, 0.0))
         self._send_status(NODE_STOPPING)
         self._publish(self.clock.monotonic_ns())
         self.log.put(
@@ -578,7 +604,7 @@ class ControlLoop:
         self.valve_a = valve
 
         # outputs
-        self.bus.send(self._valve.pack(enable, valve * 1000.0))
+        self.bus.send(self._valve.refill(self._valve_msg, enable, valve * 1000.0))
         t = self.ticks
         if t % self._status_every == 0:
             self._send_status(self._node_state())
@@ -630,17 +656,19 @@ class ControlLoop:
         fin_id, swash_id = ids["FinAngleSensor"], ids["SwashAngleSensor"]
         hpu_id, ccu_id = ids["HpuStatus"], ids["CcuCommand"]
         counters = self._counters
+        decode = self._decoder.decode_into  # values into a list per message: no dict a frame
+        i_fin, i_swash = self._i_fin, self._i_swash
         for msg in self.bus.drain(MAX_FRAMES_PER_TICK, self._rx):
             fid = msg.arbitration_id
             try:
-                r = self._decoder.decode(msg)
+                v = decode(msg)
             except E2EError as exc:
                 self._last_any[fid] = now
                 self._bad_frame(exc.message_name)
                 continue
-            if r is None:
+            if v is None:
                 continue
-            name, sig = r
+            name = self._names[fid]
             # after a silence (no frame at all, good or bad) longer than the timeout the
             # next frame re-synchronises the alive counter; a sender that keeps repeating
             # or jumping its counter never does
@@ -648,34 +676,36 @@ class ControlLoop:
             self._last_any[fid] = now
             if last_any >= 0 and now - last_any > self._silence_ns[fid]:
                 counters.reset(name)
-            if not counters.check(name, sig["AliveCounter"]):
+            if not counters.check(name, v[0]):  # v[0]: AliveCounter
                 self._bad_frame(name)
                 continue
             if fid == fin_id:
-                self.fin_rad = sig["FinAngle"] * DEG
+                self.fin_rad = v[i_fin] * DEG
                 x.fin_rad = self.fin_rad
                 x.fin_new = True
                 x.fin_samples += 1
                 x.fin_last_ns = now
                 x.fin_e2e_bad_in_row = 0
             elif fid == swash_id:
-                self.swash_rad = sig["SwashAngle"] * DEG
+                self.swash_rad = v[i_swash] * DEG
                 x.swash_last_ns = now
                 x.swash_e2e_bad_in_row = 0
             elif fid == hpu_id:
-                pa, pb = sig["LinePressureA"], sig["LinePressureB"]
+                i_pa, i_pb, i_charge, i_level, i_temp, i_motor, i_filter = self._i_hpu
+                pa, pb = v[i_pa], v[i_pb]
                 x.system_pressure_pa = (pa if pa > pb else pb) * 1e6
-                x.charge_pressure_pa = sig["ChargePressure"] * 1e6
-                x.oil_level = sig["OilLevel"] * 0.01
-                x.oil_temp_c = sig["OilTemperature"]
-                self.hpu_motor_running = int(sig["MotorRunning"])
-                self.hpu_filter_clogged = int(sig["FilterClogged"])
+                x.charge_pressure_pa = v[i_charge] * 1e6
+                x.oil_level = v[i_level] * 0.01
+                x.oil_temp_c = v[i_temp]
+                self.hpu_motor_running = int(v[i_motor])
+                self.hpu_filter_clogged = int(v[i_filter])
                 x.hpu_last_ns = now
             elif fid == ccu_id:
-                self.ccu_command_rad = sig["FinAngleCommand"] * DEG
-                self.ship_speed_kn = sig["ShipSpeed"]
+                i_cmd, i_speed, i_mode, i_reset = self._i_ccu
+                self.ccu_command_rad = v[i_cmd] * DEG
+                self.ship_speed_kn = v[i_speed]
                 self.ccu_last_ns = now
-                self._ccu_request(int(sig["ModeRequest"]), int(sig["FaultReset"]))
+                self._ccu_request(int(v[i_mode]), int(v[i_reset]))
 
     def _bad_frame(self, name: str) -> None:
         self.e2e_total += 1
@@ -825,7 +855,8 @@ class ControlLoop:
             return
         tel = self.servo.telemetry
         self.bus.send(
-            self._status.pack(
+            self._status.refill(
+                self._status_msg,
                 int(self.modes.mode),
                 int(self.modes.authority),
                 self.fin_rad / DEG,
@@ -836,7 +867,11 @@ class ControlLoop:
         )
         if self.ticks % self._hb_every == 0 or node_state == NODE_STOPPING:
             uptime = (self.x.now_ns - self.start_ns) * 1e-9
-            self.bus.send(self._heartbeat.pack(node_state, uptime if uptime > 0 else 0.0))
+            self.bus.send(
+                self._heartbeat.refill(
+                    self._heartbeat_msg, node_state, uptime if uptime > 0 else 0.0
+                )
+            )
 
     def _send_diag(self) -> None:
         if not self.cfg.service.can_status:
@@ -845,7 +880,8 @@ class ControlLoop:
         p99 = self.lateness_p99_ns()  # over the last diagnostics window only
         d = tel.disturbance_estimate
         self.bus.send(
-            self._diag.pack(
+            self._diag.refill(
+                self._diag_msg,
                 self.overruns % 128,
                 tel.qp_fallbacks % 128,
                 min(self._qp_iter_max, 255),

@@ -174,6 +174,58 @@ def test_fast_encoder_matches_encode(case: tuple[str, dict[str, float]]) -> None
     assert fast.data == slow.data and fast.arbitration_id == slow.arbitration_id
 
 
+@DET
+@given(frame_values(), frame_values())
+def test_refill_writes_what_pack_builds_into_the_same_frame(
+    case: tuple[str, dict[str, float]], other: tuple[str, dict[str, float]]
+) -> None:
+    name, values = case
+    packer, filler = CODEC.encoder(name), CODEC.encoder(name)
+    msg = filler.message()
+    data = msg.data
+    for _ in range(2):  # the second refill overwrites the first one's payload entirely
+        vals = [values[n] for n in filler.signal_names]
+        fresh = packer.pack(*vals)
+        assert filler.refill(msg, *vals) is msg and msg.data is data  # in place
+        assert bytes(msg.data) == bytes(fresh.data) and msg.dlc == fresh.dlc
+        assert (msg.arbitration_id, msg.is_extended_id) == (fresh.arbitration_id, False)
+        if other[0] == name:
+            values = other[1]
+
+
+@DET
+@given(frame_values())
+def test_decode_into_gives_decode_values_in_one_reused_list(
+    case: tuple[str, dict[str, float]],
+) -> None:
+    name, values = case
+    dec = CODEC.decoder(NAMES)
+    msg = CODEC.encode(name, values)
+    out = dec.decode_into(msg)
+    _, ref = dec.decode(msg)
+    assert out is not None and len(out) == len(ref)
+    for signal, value in ref.items():
+        got = out[dec.index(name, signal)]
+        assert got == value and type(got) is type(value), signal
+    assert dec.decode_into(CODEC.encode(name, values)) is out  # the same list, refilled
+    with pytest.raises(E2EError):
+        bad = bytearray(msg.data)
+        bad[0] ^= 0xFF
+        dec.decode_into(_msg(msg.arbitration_id, bytes(bad)))
+
+
+def test_decode_into_ignores_other_ids_and_index_names_errors() -> None:
+    dec = CODEC.decoder(LOOP_INPUTS)
+    status = CODEC.encoder("ControllerStatus").pack(1, 1, 0.0, 0.0, 0.0, 0)
+    assert dec.decode_into(status) is None
+    assert dec.index("FinAngleSensor", "AliveCounter") == 0
+    assert dec.index("FinAngleSensor", "FinAngle") == 1
+    with pytest.raises(KeyError):
+        dec.index("FinAngleSensor", "SwashAngle")
+    with pytest.raises(KeyError):
+        dec.index("ControllerStatus", "Mode")
+
+
 def test_counter_increments_per_name_modulo_16() -> None:
     codec = Codec()
     seen = []

@@ -217,20 +217,23 @@ def test_success_resets_the_consecutive_count_and_enobufs_is_transient() -> None
     assert bus.error_count == 5 and bus.send_failures == 5
 
 
-def test_vanished_device_goes_down_at_once_and_reconnect_backs_off() -> None:
-    codec = Codec()
-    opened: list[_ScriptedBus] = []
-    failures = [OSError(errno.ENODEV, "No such device")] * 3
+def _opener(opened: list[_ScriptedBus], failures: list[BaseException]):
+    """Opens a scripted bus; once one is open, raises ``failures`` one by one, then opens."""
 
     def opener(cfg: BusConfig) -> can.BusABC:
         if opened and failures:
             raise failures.pop(0)
-        b = _ScriptedBus(recv_errors=[can.CanOperationError("read")] if not opened else [])
-        opened.append(b)
-        return b
+        opened.append(_ScriptedBus())
+        return opened[-1]
 
+    return opener
+
+
+def test_vanished_device_goes_down_at_once_and_reconnect_backs_off() -> None:
+    codec = Codec()
+    opened: list[_ScriptedBus] = []
     cfg = BusConfig(reconnect_initial_s=0.1, reconnect_max_s=0.25)
-    bus = ManagedBus(cfg, opener=opener)
+    bus = ManagedBus(cfg, opener=_opener(opened, [OSError(errno.ENODEV, "No such device")] * 3))
     assert bus.healthy
     # a read error caused by an OSError: the device is gone
     opened[0].recv_errors = [can.CanOperationError("read")]
@@ -253,16 +256,8 @@ def test_background_reconnect_keeps_the_backoff_and_the_owner_only_adopts() -> N
     """The worker's part (work) opens with the backoff; the owner's poll never opens."""
     codec = Codec()
     opened: list[_ScriptedBus] = []
-    failures = [OSError(errno.ENODEV, "No such device")] * 2
-
-    def opener(cfg: BusConfig) -> can.BusABC:
-        if opened and failures:
-            raise failures.pop(0)
-        opened.append(_ScriptedBus())
-        return opened[-1]
-
     cfg = BusConfig(reconnect_initial_s=0.1, reconnect_max_s=0.25)
-    bus = ManagedBus(cfg, opener=opener)
+    bus = ManagedBus(cfg, opener=_opener(opened, [OSError(errno.ENODEV, "No such device")] * 2))
     rc = bus.reconnect_in_background(clock=lambda: 0.0, thread=False)
     bus._error(OSError(errno.EIO, "Input/output error"))  # the device vanished
     assert not bus.healthy and opened[0].closed

@@ -50,6 +50,8 @@ class Rig:
 
 
 def test_names_are_the_fifteen_of_the_issue_then_internal() -> None:
+    # pinned here, not imported from faults.py (that could not fail): the 15 names of the
+    # issue keep their bits (the wire format of ActiveFaults)
     assert FAULT_NAMES[:15] == (
         "fin_sensor_timeout",
         "swash_sensor_timeout",

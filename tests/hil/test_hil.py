@@ -39,16 +39,18 @@ def _hil_step(workdir, controller: str) -> dict:
 def test_step_with_mpc_over_can(tmp_path):
     """Settling within 10 % of the offline simulation, overshoot ≤ 0.5 %.
 
-    Up to three runs: a host stall of this VM (tens of ms, docs/hil.md) during the MPC's
+    Up to five runs: a host stall of this VM (tens of ms, docs/hil.md) during the MPC's
     braking phase holds the swashplate open and shows as overshoot; a controller that is
-    wrong over CAN fails all three.
+    wrong over CAN fails all five. (Three were not enough on 2026-12-13: one CI run had plant
+    stalls of 20–44 ms in all three, with overshoot 0.6 % and 2.2 %.)
     """
     offline = simulate("step-0-40", "mpc").metrics
     runs = []
-    for attempt in range(3):
+    for attempt in range(5):
         hil = _hil_step(tmp_path / f"run{attempt}", "mpc")
         runs.append(hil)
         print(f"run {attempt}: HIL {hil['settling_time_s']} s {hil['overshoot_pct']} %, "
+              f"plant stall max {hil['plant_stall_max_ms']} ms, "
               f"offline {offline['settling_time_s']} s {offline['overshoot_pct']} %")  # fmt: skip
         ts = hil["settling_time_s"]
         if (

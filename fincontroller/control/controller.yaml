@@ -54,7 +54,7 @@ mpc:
     command_feedforward: true       # track a moving command (rate from its differences)
   eso:
     theta: 40.0                     # observer bandwidth θ [rad/s]
-    k: [4.0, 6.0, 4.0, 1.0]         # k_o1…k_o4: M_K (eq. 31) with all roots at −1
+    k: [4.0, 6.0, 4.0, 1.0]         # k_o1…k_o4: M_K (eq. 31) with all roots at −1 (observer error roots incl. the model: docs/tuning.md)
     gamma: 0.95                     # fal exponents α_i = iγ − (i−1)
     lam: 1.0                        # λ of fal, on the scaled error θ³·e
     input: measured                 # u of eq. 30: measured swashplate (saturated) | setpoint

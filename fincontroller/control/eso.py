@@ -15,9 +15,12 @@ the correction term only::
     d̂⁺  = d̂  + Ts·θ·k_o4·g4(E)
 
 In the linear zone of fal (|E| ≤ λ, g_i(E) = E·λ^(α_i−1)) the correction gains are
-c_i = k_oi·θ^i·λ^(α_i−1), so that with λ = 1 the error polynomial is
-s⁴ + k_o1θ s³ + k_o2θ² s² + k_o3θ³ s + k_o4θ⁴: the roots are θ × the eigenvalues of M_K
-(eq. 31), Hurwitz by choice of k_oi. This is the standard bandwidth (high-gain) scaling. Outside
+c_i = k_oi·θ^i·λ^(α_i−1): with λ = 1 the correction alone is θ-scaled M_K (eq. 31), whose
+polynomial s⁴ + k_o1θ s³ + k_o2θ² s² + k_o3θ³ s + k_o4θ⁴ has the roots θ × the eigenvalues of
+M_K, Hurwitz by choice of k_oi (the standard bandwidth scaling). The error dynamics also
+contain the model's own terms a2, a3 (f1 of eq. 17), so their roots are not these: with the
+defaults (θ = 40, k_o = [4, 6, 4, 1], a2 = 3333 s⁻², i.e. √a2 = 57.7 rad/s) they are −107,
+−26.9 ± 81.4j and −3.2 rad/s, not four at −40. Outside
 the linear zone fal's exponents α_i = iγ − (i−1) make the correction homogeneous of negative
 degree (finite-time convergence for γ close to 1). :attr:`NonlinearEso.error_matrix` is the full
 linear-zone error map including the model terms a2, a3; the constructor refuses gains for which

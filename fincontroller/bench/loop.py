@@ -257,9 +257,10 @@ class DeferredBus:
     """A ManagedBus whose I/O happens outside the measured tick (for :func:`measure_allocations`).
 
     ``prefetch()`` drains the real bus before the tick; in the tick ``drain`` hands those
-    frames over (list handling as ``ManagedBus.drain``: cleared, appended) and ``send`` keeps
-    a reference; ``flush()`` sends them on the real bus after the tick (the loop re-fills its
-    frames only in the next tick). What is traced in the tick is then the loop's own code.
+    frames over (list handling as ``ManagedBus.drain``: cleared, appended) and ``send`` copies
+    the frame into a preallocated slot (the loop re-fills one frame object per message, and may
+    send the same object twice in a tick); ``flush()`` sends the slots on the real bus after
+    the tick. What is traced in the tick is then the loop's own code.
     """
 
     def __init__(self, bus: Any) -> None:
@@ -267,7 +268,7 @@ class DeferredBus:
         self.healthy = True
         self._pre: list[can.Message] = []
         self._into: list[can.Message] | None = None
-        self._tx: list[can.Message | None] = [None] * 16
+        self._tx = [can.Message(data=bytearray(8), is_extended_id=False) for _ in range(16)]
         self._n = 0
 
     def prefetch(self) -> None:
@@ -285,14 +286,17 @@ class DeferredBus:
         return out
 
     def send(self, msg: can.Message) -> bool:
-        self._tx[self._n] = msg
+        slot = self._tx[self._n]  # the frame's content now, in place (no allocation)
+        slot.arbitration_id = msg.arbitration_id
+        slot.is_extended_id = msg.is_extended_id
+        slot.dlc = msg.dlc
+        slot.data[:] = msg.data  # resized in place to the frame's length
         self._n += 1
         return True
 
     def flush(self) -> None:
         for i in range(self._n):
             self.bus.send(self._tx[i])
-            self._tx[i] = None
         self._n = 0
 
 

@@ -10,8 +10,10 @@ with H = ΓᵀWΓ + diag(R_M, P_M), Γ = [B_M, D_M], W = diag(Q̄, …, Q̄, S),
 cost is written on the incremental state deviation x̄ − x̄_r, where the reference incremental
 state x̄_r is built from the planner preview (eq. 26) so that C̄·x̄_r = [α*_fr, ω*_fr]; this
 equals ‖E‖²_Q of eq. 23 and lets the terminal cost use the state-space Riccati solution S.
-H and L depend only on the configuration and are built once; per step only
-g = G_x·x̄(k) + G_r·X_r and the bounds change, written into preallocated buffers.
+This is the paper's QP; :class:`CondensedMpc` solves it exactly reduced to N variables
+σ = ū + ṽ (its docstring): H_σ and the constraint rows depend only on the configuration and
+are built once; per step only g = G_x·x̄(k) + G_r·X_r and the bounds change, written into
+preallocated buffers.
 
 Applied increment (eq. 27, 29, 36): w_0 = ū*_0 + μ,  μ = Φ(v̄*_0 − d̂),  Φ = (B̄ᵀB̄)⁻¹B̄ᵀD̄,
 with d̂ the increment of the ESO's disturbance estimate. For conditioning, the second half of η
@@ -256,10 +258,10 @@ class CondensedMpc:
         d = (self._box_lo + self._shift) - s0
         e = _max(rest) - self._box_hi if len(rest) else -math.inf
         f = self._box_lo - _min(rest) if len(rest) else -math.inf
-        m = max(a, b, c, d, e, f)
-        if not math.isfinite(a + b + c + d + m):  # NaN or inf anywhere in σ
+        fin = math.isfinite
+        if not (fin(a) and fin(b) and fin(c) and fin(d)):  # NaN or inf anywhere in σ
             return math.inf
-        return float(m)
+        return float(max(a, b, c, d, e, f))
 
     def first_move(self, sigma: np.ndarray, dhat: float) -> float:
         """w_0 = ū*_0 + Φ(v̄*_0 − d̂) = σ*_0 − Φd̂ (eq. 27, 29)."""

@@ -903,33 +903,35 @@ class ControlLoop:
 
     def _publish(self, now: int) -> None:
         b = self.board
-        b.seq += 1
-        b.ticks = self.ticks
-        b.now_ns = now
-        b.mode = self.modes.mode
-        b.authority = self.modes.authority
-        b.fin_rad = self.fin_rad
-        b.swash_rad = self.swash_rad
-        b.command_rad = self.command_rad
-        b.planned_rad = self.servo.telemetry.planned_reference_rad
-        b.swash_setpoint_rad = self.servo.swash_setpoint_rad
-        b.valve_a = self.valve_a
-        b.fault_bits = self.sup.bits()
-        b.ship_speed_kn = self.ship_speed_kn
-        b.ccu_command_rad = self.ccu_command_rad
-        b.ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
-        b.setpoint_rad = self.setpoint_rad
-        b.limit_rad = self.limit_rad
-        b.overruns = self.overruns
-        b.missed_ticks = self.missed_ticks
-        b.fin_deadline_misses = self.fin_deadline_misses
-        b.ccu_ignored = self.modes.ccu_ignored
-        b.refused = self.modes.refused
-        b.ccu_lost = self.ccu_lost
-        b.e2e_errors = self.e2e_total
-        b.bus_healthy = self.bus.healthy
-        b.stopping = self.stopping
-        b.seq += 1
+        b.seq += 1  # odd: a write in progress (StatusBoard.read retries)
+        try:
+            b.ticks = self.ticks
+            b.now_ns = now
+            b.mode = self.modes.mode
+            b.authority = self.modes.authority
+            b.fin_rad = self.fin_rad
+            b.swash_rad = self.swash_rad
+            b.command_rad = self.command_rad
+            b.planned_rad = self.servo.telemetry.planned_reference_rad
+            b.swash_setpoint_rad = self.servo.swash_setpoint_rad
+            b.valve_a = self.valve_a
+            b.fault_bits = self.sup.bits()
+            b.ship_speed_kn = self.ship_speed_kn
+            b.ccu_command_rad = self.ccu_command_rad
+            b.ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
+            b.setpoint_rad = self.setpoint_rad
+            b.limit_rad = self.limit_rad
+            b.overruns = self.overruns
+            b.missed_ticks = self.missed_ticks
+            b.fin_deadline_misses = self.fin_deadline_misses
+            b.ccu_ignored = self.modes.ccu_ignored
+            b.refused = self.modes.refused
+            b.ccu_lost = self.ccu_lost
+            b.e2e_errors = self.e2e_total
+            b.bus_healthy = self.bus.healthy
+            b.stopping = self.stopping
+        finally:  # even again even if a telemetry read raised: readers must not starve
+            b.seq += 1
 
     # -- status for the socket (called from other threads) ----------------------------------
     def status(self) -> dict[str, Any]:

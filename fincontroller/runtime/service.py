@@ -249,7 +249,10 @@ class Service:
 
     @staticmethod
     def _status_line(loop: Any) -> str:
-        s = loop.status()
+        try:
+            s = loop.status()
+        except Exception as exc:  # the supervising thread must go on (watchdog, stop)
+            return f"status unavailable: {type(exc).__name__}: {exc}"
         faults = ",".join(s["faults"]) or "none"
         return (
             f"mode={s['mode']} authority={s['authority']} fin={s['fin_angle_deg']:.1f}deg "

@@ -369,6 +369,30 @@ def test_an_exception_in_a_tick_is_the_internal_fault_on_can_and_in_finctl() -> 
     r.close()
 
 
+def test_an_exception_while_publishing_status_leaves_the_status_board_readable() -> None:
+    """Before: the board's sequence count stayed odd ('writer active') after a raise inside
+    the publish, and every status() afterwards failed (no consistent read)."""
+    r = Rig()
+    r.tick(50)
+    loop = r.loop
+    bits = loop.sup.bits
+    calls = []
+
+    def bits_raising_once() -> int:
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("injected")
+        return bits()
+
+    loop.sup.bits = bits_raising_once
+    r.tick()
+    assert loop.tick_errors == 1 and loop.board.seq % 2 == 0
+    r.tick(20)
+    s = r.status()  # raised RuntimeError before the fix
+    assert s["mode"] == "FAULT" and s["faults"] == ["internal"]
+    r.close()
+
+
 class StubLaw:
     """A fin law whose solver failures and output a test controls."""
 

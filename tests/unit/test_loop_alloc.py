@@ -37,3 +37,28 @@ def test_the_ticks_own_temporaries_are_a_few_small_objects(own: dict) -> None:
     bytes), measured 328 B. Before: 612 B, with a dict per decoded frame, two memoryviews per
     CRC and a new can.Message (and bytearray) per frame sent."""
     assert own["peak_bytes"]["p50"] <= 400
+
+
+def test_deferred_bus_sends_what_was_sent_even_if_the_frame_is_refilled() -> None:
+    """The loop re-fills one can.Message per output; sent twice in a tick (shutdown's repeated
+    neutral) the deferred bus must still flush both contents, not the last one twice."""
+    import can
+
+    from fincontroller.bench.loop import DeferredBus
+
+    class Sink:
+        def __init__(self) -> None:
+            self.sent: list[tuple[int, bytes]] = []
+
+        def send(self, msg: can.Message) -> bool:
+            self.sent.append((msg.arbitration_id, bytes(msg.data)))
+            return True
+
+    sink = Sink()
+    bus = DeferredBus(sink)
+    frame = can.Message(arbitration_id=0x20, data=bytearray(b"\x01\x02\x03\x04\x05"))
+    bus.send(frame)
+    frame.data[:] = b"\x09\x09\x09\x09\x09"
+    bus.send(frame)
+    bus.flush()
+    assert sink.sent == [(0x20, b"\x01\x02\x03\x04\x05"), (0x20, b"\x09\x09\x09\x09\x09")]

@@ -345,3 +345,16 @@ def test_watchdog_is_fed_only_while_the_loop_ticks(tmp_path: Path) -> None:
     after_stall = [t for t in fed if phases["stall"] + grace < t]
     assert len(healthy) >= 4
     assert after_stall == []
+
+
+def test_status_line_survives_a_status_that_raises() -> None:
+    """The supervising thread builds sd_notify STATUS from loop.status(); if that raises the
+    line says so instead of ending the supervision (watchdog, stop handling) with it."""
+    from fincontroller.runtime.service import Service
+
+    class BrokenLoop:
+        def status(self) -> dict:
+            raise RuntimeError("status board: no consistent read")
+
+    line = Service._status_line(BrokenLoop())
+    assert line == "status unavailable: RuntimeError: status board: no consistent read"

@@ -75,6 +75,10 @@ def _pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else 0.0
 
 
+def _stats(a: np.ndarray) -> dict[str, float]:
+    return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": float(a.max()) if a.size else 0.0}
+
+
 def main(args: argparse.Namespace) -> int:
     overrides = [f"mpc.horizon={args.horizon}", f"mpc.solver.backend={args.backend}", *args.set]
     cfg = load_controller_config(overrides=overrides)
@@ -100,7 +104,7 @@ def main(args: argparse.Namespace) -> int:
     cpu_ns = np.empty(args.steps, dtype=np.int64)
     cpu = time.thread_time_ns
     iters: list[int] = []
-    skipped = 0
+    solved = np.zeros(args.steps, dtype=bool)
     fallbacks = 0
     n_rec = len(cmd)
     cmd_l, fin_l, swm_l = cmd.tolist(), fin.tolist(), swm.tolist()
@@ -123,9 +127,8 @@ def main(args: argparse.Namespace) -> int:
         step_ns[k] = perf() - t0
         cpu_ns[k] = cpu() - c0
         sv = law.solver
-        if sv.skipped:
-            skipped += 1
-        else:
+        if not sv.skipped:
+            solved[k] = True
             iters.append(sv.iterations)
             fallbacks += int(sv.last_fallback)
         lo, hi = mpc.bounds()
@@ -144,22 +147,17 @@ def main(args: argparse.Namespace) -> int:
         "horizon": args.horizon,
         "backend": args.backend,
         "steps": args.steps,
-        "fin_step_us": {"p50": _pct(us, 50), "p99": _pct(us, 99), "max": float(us.max())},
-        "fin_step_cpu_us": {
-            "p50": _pct(cpu_ns / 1e3, 50),
-            "p99": _pct(cpu_ns / 1e3, 99),
-            "max": float(cpu_ns.max() / 1e3),
-        },
-        "qp_solve_us": {
-            "p50": _pct(qp_us, 50),
-            "p99": _pct(qp_us, 99),
-            "max": float(qp_us.max()) if qp_us.size else 0.0,
-        },
+        "fin_step_us": _stats(us),
+        "fin_step_cpu_us": _stats(cpu_ns / 1e3),
+        # the same steps split by whether the QP was skipped or solved
+        "fin_step_skipped_us": _stats(us[~solved]),
+        "fin_step_solved_us": _stats(us[solved]),
+        "qp_solve_us": _stats(qp_us),
         "qp_iterations": {
             "p50": _pct(it, 50),
             "max": int(it.max()) if it.size else 0,
         },
-        "qp_skipped_fraction": skipped / args.steps,
+        "qp_skipped_fraction": 1.0 - solved.sum() / args.steps,
         "qp_fallbacks": fallbacks,
         "max_abs_diff_vs_reference": max_diff,
         "source": args.source,

@@ -169,10 +169,8 @@ class CondensedMpc:
         rho = spec.r * spec.p / (spec.r + spec.p)
         h = m + rho * np.eye(n)
         self.H = np.ascontiguousarray(0.5 * (h + h.T))
-        self.Gx = np.ascontiguousarray(b_m.T @ w @ a_m)
-        self.Gr = np.ascontiguousarray(-b_m.T @ w)
-        self.G = np.ascontiguousarray(np.hstack([self.Gx, self.Gr]))  # g = G·[x̄; X_r]
-        self.A_M, self.B_M, self.W = a_m, b_m, w
+        # g = G·[x̄; X_r] with G = [B_MᵀW·A_M, −B_MᵀW]
+        self.G = np.ascontiguousarray(np.hstack([b_m.T @ w @ a_m, -b_m.T @ w]))
         cho = scipy.linalg.cho_factor(self.H)
         self.K_unc = np.ascontiguousarray(-scipy.linalg.cho_solve(cho, np.eye(n)))
         self.T = np.ascontiguousarray(np.tril(np.ones((n, n))))  # magnitude rows (eq. 37)
@@ -204,11 +202,11 @@ class CondensedMpc:
         """Write g (from x̄(k) and the stacked reference X_r) and the bounds for this step.
 
         ``scale`` multiplies the swashplate limits for this step (the law's kinematic input
-        transformation widens them by 1/cos α); H and T never change.
+        transformation widens them by 1/cos α); H and T never change. For set-up and tests:
+        it stacks [x̄; X_r] in a new array; the law keeps them stacked and calls
+        :meth:`update_stacked`.
         """
-        np.dot(self.Gx, xbar, out=self.g)
-        self.g += self.Gr @ xref
-        self._bounds(u_prev, dhat, scale)
+        self.update_stacked(np.concatenate([xbar, xref]), u_prev, dhat, scale)
 
     def update_stacked(self, z: np.ndarray, u_prev: float, dhat: float, scale: float = 1.0) -> None:
         """As :meth:`update` with x̄ and X_r stacked in one vector z = [x̄; X_r]."""

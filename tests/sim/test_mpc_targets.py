@@ -15,18 +15,9 @@ import pytest
 from fincontroller.control.registry import build_fin_servo
 from fincontroller.controller_config import load_controller_config
 from hil.sim import simulate
+from hil.targets import VARIANTS
 
 NOISE = 0.02
-LEAK = 1.1e-11
-VARIANTS = {
-    "nominal": (),
-    "bulk-0.5GPa": ("fluid.bulk_modulus_pa=5e8",),
-    "bulk-1.0GPa": ("fluid.bulk_modulus_pa=1e9",),
-    "inertia-800": ("fin.inertia_kg_m2=800",),
-    "inertia-1200": ("fin.inertia_kg_m2=1200",),
-    "leakage-x0.5": (f"pump.leakage_internal={0.3 * LEAK}", f"pump.leakage_external={0.2 * LEAK}"),
-    "leakage-x2": (f"pump.leakage_internal={1.2 * LEAK}", f"pump.leakage_external={0.8 * LEAK}"),
-}
 # Measured with the committed defaults (seed 0, 0.02° noise); see docs/tuning.md.
 KNOWN_MISSES = {
     ("step-0-40", "inertia-1200"): "steady-state error 0.085° > 0.05° (stick-slip hunting)",

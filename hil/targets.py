@@ -1,0 +1,127 @@
+"""Issue 3's target matrix for the MPC: scenarios × plant variants × sensor noise × seeds.
+
+    python -m hil.targets [--set mpc.KEY=VALUE]… [--scenarios a,b] [--variants a,b]
+                          [--noise 0,0.02] [--seeds 0] [--quiet]
+
+Prints one line per case (``XX`` where a target is missed, with which) and the count of
+missed cases. The plant variants span the sourced parameter ranges of ``hil/plant.yaml``
+(bulk modulus 0.5–1.0 GPa, fin inertia ±20 %, pump leakage ×0.5–2). ``tests/sim`` asserts the
+same targets for seed 0 with noise, and for ``step-0-40`` also without noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Sequence
+
+from hil.sim import simulate
+
+LEAK = 1.1e-11  # nominal total pump leakage of plant.yaml [m³/(s·Pa)], split 0.6 / 0.4
+VARIANTS: dict[str, tuple[str, ...]] = {
+    "nominal": (),
+    "bulk-0.5GPa": ("fluid.bulk_modulus_pa=5e8",),
+    "bulk-1.0GPa": ("fluid.bulk_modulus_pa=1e9",),
+    "inertia-800": ("fin.inertia_kg_m2=800",),
+    "inertia-1200": ("fin.inertia_kg_m2=1200",),
+    "leakage-x0.5": (f"pump.leakage_internal={0.3 * LEAK}", f"pump.leakage_external={0.2 * LEAK}"),
+    "leakage-x2": (f"pump.leakage_internal={1.2 * LEAK}", f"pump.leakage_external={0.8 * LEAK}"),
+}
+
+
+def _settled(m: dict, limit_s: float) -> bool:
+    return m["settling_time_s"] is not None and m["settling_time_s"] <= limit_s
+
+
+#: scenario → the issue's targets, each a (name, test on the metrics) pair
+TARGETS: dict[str, tuple[tuple[str, Callable[[dict], bool]], ...]] = {
+    "step-0-40": (
+        ("settling<=0.70s", lambda m: _settled(m, 0.70)),
+        ("overshoot<=0.5%", lambda m: m["overshoot_pct"] <= 0.5),
+        ("sse<=0.05deg", lambda m: m["steady_state_error_deg"] <= 0.05),
+    ),
+    "step-m43-43": (
+        ("settling<=1.1*bound", lambda m: _settled(m, 1.10 * m["bound_settling_time_s"])),
+        ("overshoot<=0.5%", lambda m: m["overshoot_pct"] <= 0.5),
+        ("max<44deg", lambda m: m["max_abs_angle_deg"] < 44.0),
+    ),
+    "sine-26-9s": (
+        ("amplitude 26±0.1deg", lambda m: abs(m["amplitude_deg"] - 26.0) <= 0.1),
+        ("lag<=0.7deg", lambda m: m["phase_lag_deg"] <= 0.7),
+    ),
+    "zero-speed": (
+        ("overshoot<=0.5%", lambda m: m["overshoot_pct"] <= 0.5),
+        ("max<=44deg", lambda m: m["max_abs_angle_deg"] <= 44.0),
+    ),
+    "park": (
+        ("error<=0.1deg", lambda m: m["steady_state_error_deg"] <= 0.1),
+        ("overshoot<=0.5%", lambda m: m["overshoot_pct"] <= 0.5),
+    ),
+}
+
+
+def missed(scenario: str, metrics: dict) -> list[str]:
+    """Names of the targets of ``scenario`` that ``metrics`` misses."""
+    return [name for name, ok in TARGETS[scenario] if not ok(metrics)]
+
+
+def run_matrix(
+    overrides: Sequence[str] = (),
+    scenarios: Sequence[str] = tuple(TARGETS),
+    variants: Sequence[str] = tuple(VARIANTS),
+    noises: Sequence[float | None] = (None, 0.02),
+    seeds: Sequence[int] = (0,),
+    report: Callable[[str], None] | None = print,
+) -> list[tuple[str, str, float | None, int, list[str]]]:
+    """Every case of the matrix as (scenario, variant, noise, seed, missed targets)."""
+    out = []
+    for sc in scenarios:
+        for v in variants:
+            for nz in noises:
+                for seed in seeds if nz else (0,):  # without noise the seed changes nothing
+                    m = simulate(
+                        sc,
+                        "mpc",
+                        plant_overrides=VARIANTS[v],
+                        controller_overrides=overrides,
+                        noise_deg=nz,
+                        seed=seed,
+                    ).metrics
+                    miss = missed(sc, m)
+                    out.append((sc, v, nz, seed, miss))
+                    if report:
+                        flag = "XX" if miss else "  "
+                        report(f"{flag} {sc:12s} {v:13s} noise={nz} seed={seed} {' '.join(miss)}")
+    return out
+
+
+def _floats(text: str) -> list[float | None]:
+    return [None if float(x) == 0.0 else float(x) for x in text.split(",")]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.targets", description=__doc__)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--scenarios", default=",".join(TARGETS))
+    p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--noise", default="0,0.02", help="sensor noise [deg], 0 = none")
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--quiet", action="store_true", help="print only the missed cases")
+    a = p.parse_args()
+    cases = run_matrix(
+        a.set,
+        a.scenarios.split(","),
+        a.variants.split(","),
+        _floats(a.noise),
+        [int(s) for s in a.seeds.split(",")],
+        report=None if a.quiet else print,
+    )
+    bad = [c for c in cases if c[4]]
+    if a.quiet:
+        for sc, v, nz, seed, miss in bad:
+            print(f"XX {sc:12s} {v:13s} noise={nz} seed={seed} {' '.join(miss)}")
+    print(f"missed {len(bad)} of {len(cases)} cases")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

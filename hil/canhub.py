@@ -30,8 +30,11 @@ import time
 import tty
 from pathlib import Path
 
+from hil.stalls import report_stall
+
 START, END = 0xAA, 0xBB
 HEADER = 10  # start, timestamp (4), dlc, id (4)
+STALL_REPORT_S = 0.05  # a gap between two turns of the loop this long is reported on stderr
 
 
 class _Port:
@@ -165,8 +168,12 @@ class SerialCanHub:
         poll = select.poll()
         registered: set[int] = set()
         next_probe = 0.0
+        last = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
+            if now - last >= STALL_REPORT_S:  # poll() waits 5 ms at most: this is a stall
+                report_stall("can-hub", now - last, now)
+            last = now
             if now >= next_probe:  # find ports whose node (re)appeared
                 next_probe = now + 0.02
                 for p in self.ports:

@@ -35,6 +35,7 @@ from hil.faults import ActiveFaults, FaultSpec, parse_fault
 from hil.params import load_plant_params
 from hil.plant import FinEhssPlant
 from hil.sensors import AngleSensor
+from hil.stalls import report_stall
 
 DEG = math.pi / 180.0
 TICK_S = 0.001
@@ -58,6 +59,9 @@ class NodeSection:
     seed: int = 0
     max_catchup_ticks: int = bounded(
         3, min=1, max=1000, doc="a longer stall of this process freezes the plant's time"
+    )
+    stall_report_ms: float = bounded(
+        50.0, min=1.0, doc="a stall of this process at least this long is reported on stderr"
     )
 
 
@@ -345,6 +349,8 @@ class PlantNode:
             if late > n:
                 self.counts["frozen_ms"] += late - n
                 self.longest_freeze_ms = max(self.longest_freeze_ms, late - n)
+                if late >= self.cfg.node.stall_report_ms:
+                    report_stall("fin-hil plant", late * TICK_S, now)
             self.tick(n)
             done = due
             if duration is not None and self.t_s >= duration:

@@ -23,8 +23,57 @@ from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import Codec, E2EError
 from fincontroller.faults import mask_to_faults
 from hil.rig import LISTENER, HilRig, vcan_available
+from hil.stalls import Stall, read_stalls
 
 TRANSPORT = os.environ.get("FIN_HIL_TRANSPORT", "serial")
+
+#: A stall of the rig's own plant node or CAN hub at least this long voids a HIL test's run:
+#: the sensor frames stopped for half the HIL sensor timeout (deploy/hil.yaml: 200 ms) in one
+#: piece, which with this VM's other delays reaches the timeout — the daemon's trip is then
+#: the right answer. A test that fails after such a stall runs again, up to RIG_RERUNS times;
+#: a failure without one fails at once. Stalls of the daemon itself never void a run.
+RIG_STALL_MS = 100.0
+RIG_RERUNS = 2
+
+_attempt: dict[str, object] = {"start": 0.0, "dirs": []}  # the running test's rig folders
+_shared_dirs: list[Path] = []  # folders of module-scoped rigs that are up
+_voided: list[str] = []  # one line per rerun, for the terminal summary
+
+
+def rig_stalled(error: BaseException | None = None) -> bool:
+    """The rerun condition (pytest-rerunfailures): did a rig process of the failed test
+    report a stall ≥ RIG_STALL_MS (hil/stalls.py) while it ran?"""
+    if error is None:
+        return False
+    dirs = [*_attempt["dirs"], *_shared_dirs]  # type: ignore[misc]
+    logs = [p for d in dirs for name in ("plant.log", "hub.log") for p in Path(d).rglob(name)]
+    stalls: list[Stall] = read_stalls(logs, float(_attempt["start"]), RIG_STALL_MS)  # type: ignore[arg-type]
+    if stalls:
+        worst = max(stalls, key=lambda s: s.ms)
+        _voided.append(
+            f"{os.environ.get('PYTEST_CURRENT_TEST', '?').split(' ')[0]}: {len(stalls)} rig "
+            f"stall(s) ≥ {RIG_STALL_MS:.0f} ms, longest {worst.who} {worst.ms:.0f} ms; "
+            f"failure was {type(error).__name__}: {str(error)[:200]}"
+        )
+    return bool(stalls)
+
+
+#: the HIL tests' marker: rerun only a failure that coincides with a rig stall
+rerun_if_rig_stalled = pytest.mark.flaky(reruns=RIG_RERUNS, condition=rig_stalled)
+
+
+@pytest.fixture(autouse=True)
+def _rig_attempt(tmp_path: Path) -> Iterator[None]:
+    _attempt["start"] = time.monotonic()
+    _attempt["dirs"] = [tmp_path]
+    yield
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    if _voided:
+        terminalreporter.section("HIL runs voided by a stall of the rig (then rerun)")
+        for line in _voided:
+            terminalreporter.write_line(line)
 
 
 def _skip_reason() -> str | None:
@@ -184,9 +233,12 @@ def shared_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)
-    s = start_session(tmp_path_factory.mktemp("hil"))
+    folder = tmp_path_factory.mktemp("hil")
+    _shared_dirs.append(folder)
+    s = start_session(folder)
     try:
         yield s
     finally:
         s.listener.close()
         s.rig.close()
+        _shared_dirs.remove(folder)

@@ -13,8 +13,9 @@ import pytest
 
 from hil.rig import hil_metrics, load_plant_trace
 from hil.sim import simulate
+from tests.hil.conftest import rerun_if_rig_stalled
 
-pytestmark = pytest.mark.hil
+pytestmark = [pytest.mark.hil, rerun_if_rig_stalled]
 
 #: the HIL sensor timeout (deploy/hil.yaml: 200 cycles of 1 ms) plus stalls and polling
 DETECTION_BOUND_S = 1.0
@@ -275,6 +276,31 @@ def test_plant_killed_and_restarted(session):
     session.reset_to_standby(timeout_s=10.0)
     session.local_setpoint(0.0)
     rig.wait_for(lambda st: abs(st["fin_angle_deg"]) < 0.5, 5.0)
+
+
+def test_a_stalled_plant_process_trips_and_is_reported_as_a_rig_stall(session):
+    """SIGSTOP the plant node for 300 ms, as a host stall would: the daemon's sensor timeout
+    trips (the right answer), and the plant reports the stall in its log — the evidence
+    that voids another test's run (tests/hil/conftest.py, RIG_STALL_MS)."""
+    import os
+
+    from hil.stalls import read_stalls
+
+    rig = session.rig
+    session.local_setpoint(5.0)
+    rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 5.0) < 0.5, 5.0)
+    assert rig.plant is not None
+    t0 = time.monotonic()
+    os.kill(rig.plant.pid, signal.SIGSTOP)
+    time.sleep(0.3)
+    os.kill(rig.plant.pid, signal.SIGCONT)
+    st = rig.wait_for(lambda st: st["mode"] == "FAULT", DETECTION_BOUND_S)
+    assert {"fin_sensor_timeout", "swash_sensor_timeout"} <= set(st["faults"]), st["faults"]
+    time.sleep(0.1)
+    stalls = read_stalls([rig.workdir / "plant.log"], since_mono=t0, min_ms=250.0)
+    assert [s.who for s in stalls] == ["fin-hil plant"], rig.tail("plant")
+    assert stalls[0].end_mono - t0 == pytest.approx(0.3, abs=0.2)
+    session.reset_to_standby()
 
 
 def test_socketcan_vcan0_transport(tmp_path):

@@ -10,9 +10,10 @@ import time
 
 import pytest
 
+from tests.hil.conftest import rerun_if_rig_stalled
 from tests.hil.test_hil import DETECTION_BOUND_S
 
-pytestmark = pytest.mark.hil
+pytestmark = [pytest.mark.hil, rerun_if_rig_stalled]
 
 
 FAULT_CASES = [

@@ -64,7 +64,12 @@ def _fail_with_log(folder: Path, line: str | None) -> bool:
     return hil_conftest.rig_stalled(AssertionError("mode FAULT"))
 
 
-def test_rerun_condition_needs_a_long_rig_stall_during_the_test(tmp_path: Path) -> None:
+def test_rerun_condition_needs_a_long_rig_stall_during_the_test(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the suite's own record of voided runs (its terminal summary) stays untouched
+    monkeypatch.setattr(hil_conftest, "_voided", [])
+    monkeypatch.setattr(hil_conftest, "_attempt", {"start": 0.0, "dirs": []})
     now = time.monotonic()
     cases = {
         "none": None,
@@ -78,6 +83,7 @@ def test_rerun_condition_needs_a_long_rig_stall_during_the_test(tmp_path: Path) 
         got[name] = _fail_with_log(tmp_path / name, line)
     assert got == {"none": False, "long": True, "short": False, "before": False}
     assert not hil_conftest.rig_stalled(None)  # asked before any failure
+    assert len(hil_conftest._voided) == 1 and "fin-hil plant 240 ms" in hil_conftest._voided[0]
 
 
 def test_marker_reruns_only_a_failure_after_a_rig_stall(pytester: pytest.Pytester) -> None:

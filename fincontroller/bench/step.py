@@ -109,9 +109,14 @@ def main(args: argparse.Namespace) -> int:
     n_rec = len(cmd)
     cmd_l, fin_l, swm_l = cmd.tolist(), fin.tolist(), swm.tolist()
     mpc = law.mpc
-    # The reference solves after the timed loop, on copies of each step's QP: solving it in
-    # between would time the step after a quadprog call (its caches), not the step.
-    qps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    # The reference solves after the timed loop, on each step's QP kept in preallocated rows:
+    # solving it in between would time the step after a quadprog call (its caches), and new
+    # arrays each step (garbage, collections) would time the bench, not the step.
+    lo0, hi0 = mpc.bounds()
+    qp_g = np.empty((args.steps, mpc.g.size))
+    qp_lo = np.empty((args.steps, lo0.size))
+    qp_hi = np.empty((args.steps, hi0.size))
+    qp_sigma = np.empty((args.steps, law.solver.eta.size))
     perf = time.perf_counter_ns
     gc.collect()
     gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
@@ -132,10 +137,13 @@ def main(args: argparse.Namespace) -> int:
             iters.append(sv.iterations)
             fallbacks += int(sv.last_fallback)
         lo, hi = mpc.bounds()
-        qps.append((mpc.g.copy(), lo.copy(), hi.copy(), sv.eta.copy()))
+        qp_g[k] = mpc.g
+        qp_lo[k] = lo
+        qp_hi[k] = hi
+        qp_sigma[k] = sv.eta
     gc.unfreeze()
     max_diff = 0.0
-    for g, lo, hi, sigma in qps:
+    for g, lo, hi, sigma in zip(qp_g, qp_lo, qp_hi, qp_sigma, strict=True):
         if ref.solve(*mpc.eta_problem_of(g, lo, hi)):
             max_diff = max(max_diff, float(np.max(np.abs(mpc.eta_of(sigma) - ref.x))))
         else:

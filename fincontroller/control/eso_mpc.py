@@ -186,7 +186,12 @@ class EsoMpcLaw:
             u_app = spec.u_min
         # Kinematic input transformation: the pump flow turns the fin at Q/(A_e·R·cos α), so
         # the linear model's input is the rate-equivalent swashplate v = α_s/cos α.
-        c = self._cos_of(fin_angle_rad)
+        if self.kinematic:  # _cos_of, inlined
+            c = math.cos(fin_angle_rad)
+            if not c > self._cos_floor:
+                c = self._cos_floor
+        else:
+            c = 1.0
         inv_c = 1.0 / c
         eso = self.eso
         if self.eso_input_measured:
@@ -210,7 +215,6 @@ class EsoMpcLaw:
         ts = self.ts_s
         xp2 = self._xp2
         xb = self._xbar
-        xr = self._xr
         n = mpc.n
         xb[0] = ts * xp2
         xb[1] = x2 - xp2
@@ -227,21 +231,26 @@ class EsoMpcLaw:
             xb[4] = xp2
         if shifted and self._xr_valid:
             # the preview moved by one step, so does the stacked reference: one new block
-            xr[:-1] = xr[1:]
-            last = xr[n - 1]
-            last[0] = alpha.item(n) - alpha.item(n - 1)
-            last[1] = omega.item(n) - omega.item(n - 1)
-            last[2] = acc.item(n) - acc.item(n - 1)
+            # (shifted as the flat X_r, the new block written by element: no views per step)
+            xref = self._xref
+            nx = mpc.nx
+            xref[:-nx] = xref[nx:]
+            j = (n - 1) * nx  # the last block
+            a_n1, w_n1 = alpha.item(n - 1), omega.item(n - 1)
+            xref[j] = alpha.item(n) - a_n1
+            xref[j + 1] = omega.item(n) - w_n1
+            xref[j + 2] = acc.item(n) - acc.item(n - 1)
             if self.lagged:
                 s_new = self._swash_ref(n)
-                last[3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
+                xref[j + 3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
                 self._sref_last = s_new
-                last[4] = alpha[n - 1]
-                last[5] = omega[n - 1]
+                xref[j + 4] = a_n1
+                xref[j + 5] = w_n1
             else:
-                last[3] = alpha[n - 1]
-                last[4] = omega[n - 1]
+                xref[j + 3] = a_n1
+                xref[j + 4] = w_n1
         else:
+            xr = self._xr
             np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
             np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
             np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])

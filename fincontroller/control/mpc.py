@@ -48,9 +48,7 @@ import scipy.linalg
 
 from fincontroller.control.model import LinearModel
 
-# ufunc methods: no Python-level wrapper on the hot path
-_max = np.maximum.reduce
-_min = np.minimum.reduce
+# ufunc method: no Python-level wrapper on the hot path
 _acc = np.add.accumulate
 
 
@@ -223,19 +221,21 @@ class CondensedMpc:
         shift = self.phi * dhat
         self._row_lo = s.u_min * scale - u_prev + shift
         self._row_hi = s.u_max * scale - u_prev + shift
-        self._box_lo = s.du_min * scale
-        self._box_hi = s.du_max * scale
-        self._shift = shift
+        self._box_lo = box_lo = s.du_min * scale
+        self._box_hi = box_hi = s.du_max * scale
+        self._box0_lo = box_lo + shift  # the first move's box, shared by bounds and violation
+        self._box0_hi = box_hi + shift
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """This step's bounds as the arrays (lo, hi) = ([box; rows], [box; rows])."""
+        lo, hi = self.lo, self.hi
         self.l.fill(self._row_lo)
         self.u.fill(self._row_hi)
         self.l_box.fill(self._box_lo)
         self.u_box.fill(self._box_hi)
-        self.l_box[0] += self._shift
-        self.u_box[0] += self._shift
-        return self.lo, self.hi
+        lo[0] = self._box0_lo
+        hi[0] = self._box0_hi
+        return lo, hi
 
     def unconstrained(self, out: np.ndarray) -> None:
         """σ = −H_σ⁻¹g, the closed-form optimum when no constraint binds."""
@@ -245,25 +245,30 @@ class CondensedMpc:
         """Largest constraint violation of σ (≤ 0 when feasible), inf if σ is not finite.
 
         Uses the scalar bounds of :meth:`_bounds` (every row has the same bounds, every box
-        bound but the first too): one running sum and five reductions, no temporaries.
+        bound but the first too): one running sum, then the extremes over Python floats
+        (the builtin max/min of ~20 floats cost less than numpy's reductions on them).
         """
         _acc(sigma, out=work)  # T·σ
-        s0 = sigma[0]
-        rest = sigma[1:]
-        a = _max(work) - self._row_hi
-        b = self._row_lo - _min(work)
-        c = s0 - (self._box_hi + self._shift)
-        d = (self._box_lo + self._shift) - s0
-        e = _max(rest) - self._box_hi if len(rest) else -math.inf
-        f = self._box_lo - _min(rest) if len(rest) else -math.inf
+        t = work.tolist()
+        s = sigma.tolist()
+        s0 = s[0]
+        rest = s[1:]
+        a = max(t) - self._row_hi
+        b = self._row_lo - min(t)
+        c = s0 - self._box0_hi
+        d = self._box0_lo - s0
+        e = max(rest) - self._box_hi if rest else -math.inf
+        f = self._box_lo - min(rest) if rest else -math.inf
         fin = math.isfinite
-        if not (fin(a) and fin(b) and fin(c) and fin(d)):  # NaN or inf anywhere in σ
+        # Builtin max/min can pass over a NaN, so σ's finiteness is read from the last running
+        # sum: once a partial sum is NaN or ±inf, all later ones are (also if the sum overflows).
+        if not (fin(t[-1]) and fin(a) and fin(b) and fin(c) and fin(d)):
             return math.inf
-        return float(max(a, b, c, d, e, f))
+        return max(a, b, c, d, e, f)
 
     def first_move(self, sigma: np.ndarray, dhat: float) -> float:
         """w_0 = ū*_0 + Φ(v̄*_0 − d̂) = σ*_0 − Φd̂ (eq. 27, 29)."""
-        return float(sigma[0] - self.phi * dhat)
+        return sigma.item(0) - self.phi * dhat
 
     def eta_of(self, sigma: np.ndarray) -> np.ndarray:
         """η = [ū; ṽ] of eq. 24 for the reduced solution σ (a new array; not for the loop)."""

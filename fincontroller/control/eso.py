@@ -166,19 +166,18 @@ class NonlinearEso:
 
     def predict(self, u: float) -> None:
         """The model part of eq. 30 over one period with applied swashplate ``u``."""
-        (r0, r1, r2, r3), b = self._ad, self._bd
-        x = (self.x1, self.x2, self.x3, self.d)
+        x1, x2, x3, d = self.x1, self.x2, self.x3, self.d
         if self.discretisation == "euler":
             ts = self.ts
-            x1, x2, x3, d = x
             self.x1 = x1 + ts * x2
             self.x2 = x2 + ts * x3
             self.x3 = x3 + ts * (d - self.a3 * x3 - self.a2 * x2 + self.b * u)
             return
-        self.x1 = r0[0] * x[0] + r0[1] * x[1] + r0[2] * x[2] + r0[3] * x[3] + b[0] * u
-        self.x2 = r1[0] * x[0] + r1[1] * x[1] + r1[2] * x[2] + r1[3] * x[3] + b[1] * u
-        self.x3 = r2[0] * x[0] + r2[1] * x[1] + r2[2] * x[2] + r2[3] * x[3] + b[2] * u
-        self.d = r3[3] * x[3]
+        (r0, r1, r2, r3), b = self._ad, self._bd
+        self.x1 = r0[0] * x1 + r0[1] * x2 + r0[2] * x3 + r0[3] * d + b[0] * u
+        self.x2 = r1[0] * x1 + r1[1] * x2 + r1[2] * x3 + r1[3] * d + b[1] * u
+        self.x3 = r2[0] * x1 + r2[1] * x2 + r2[2] * x3 + r2[3] * d + b[2] * u
+        self.d = r3[3] * d
 
     def correct(self, y: float) -> None:
         """The correction part of eq. 30 with measured fin angle ``y``."""

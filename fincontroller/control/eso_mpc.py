@@ -73,9 +73,13 @@ class EsoMpcLaw:
         self.telemetry = FinLoopTelemetry()
         n = self.mpc.n
         nx = self.mpc.nx
-        self._alpha = np.zeros(n + 3)
-        self._omega = np.zeros(n + 3)
-        self._acc = np.zeros(n + 2)
+        # The preview α*, ω* (n + 3 each) and a* (n + 2) live back to back in one buffer with
+        # one spare slot at the end, so that shifting the buffer by one element shifts all
+        # three; each one's last element (which receives its neighbour's first) is rewritten.
+        self._preview_buf = buf = np.zeros(3 * (n + 3))
+        self._alpha = buf[: n + 3]
+        self._omega = buf[n + 3 : 2 * (n + 3)]
+        self._acc = buf[2 * (n + 3) : -1]
         self.lagged = nx == 6  # the model carries the swashplate lag (state α_s)
         self._jerk = np.zeros(n + 1)
         self._sref = np.zeros(n + 1)
@@ -169,9 +173,8 @@ class EsoMpcLaw:
         if shifted:
             # Held command and the planner advanced along the last preview: the new preview is
             # the old one shifted by a step plus one more planner step (identical numbers).
-            alpha[:-1] = alpha[1:]
-            omega[:-1] = omega[1:]
-            acc[:-1] = acc[1:]
+            buf = self._preview_buf
+            buf[:-1] = buf[1:]  # α*, ω*, a* by one step; their last elements follow
             alpha[-1], omega[-1], acc[-1] = self.td._advance(alpha.item(-2), omega.item(-2), cmd)
         else:
             self.td.preview(cmd, alpha, omega, acc, rate, lim)

@@ -145,8 +145,8 @@ class DaqpBackend:
         if m.update(f=g, bupper=hi, blower=lo) < 0:
             return False
         x, _fval, exitflag, info = m.solve()
-        self.iterations = int(info["iterations"])
-        self.x[:] = x
+        self.iterations = info["iterations"]
+        self.x = x  # Model.solve returns a new array each call: kept, not copied again
         return exitflag == 1
 
 

@@ -91,6 +91,13 @@ class EsoMpcLaw:
         self._xbar = self._z[:nx]
         self._xref = self._z[nx:]
         self._xr = self._xref.reshape(n, nx)
+        # Views for the full rebuild of X_r, made once (the buffers never move): with the
+        # preview as rows P = [α*; ω*; a*], one subtraction gives every block's Δx1, Δx2, Δx3
+        # and one copy its y = [α*, ω*].
+        p = buf.reshape(3, n + 3)
+        self._p_next, self._p_now, self._p_y = p[:, 1 : n + 1], p[:, :n], p[:2, :n]
+        self._xr_inc = self._xr[:, :3].T
+        self._xr_y = self._xr[:, nx - 2 :].T
         self._u_prev = 0.0
         self._xp1 = self._xp2 = self._xp3 = 0.0
         self._d_prev = 0.0
@@ -253,10 +260,8 @@ class EsoMpcLaw:
                 xref[j + 3] = a_n1
                 xref[j + 4] = w_n1
         else:
-            xr = self._xr
-            np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
-            np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
-            np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])
+            np.subtract(self._p_next, self._p_now, out=self._xr_inc)  # Δα*, Δω*, Δa*
+            self._xr_y[:] = self._p_y  # α*, ω*
             if self.lagged:
                 # reference swashplate realising the planned jerk (eq. 17 solved for the
                 # input): α_s* = (ȧ* + a3·a* + a2·ω*)/K_fb
@@ -268,13 +273,8 @@ class EsoMpcLaw:
                 np.multiply(omega[0 : n + 1], e17.a2 * ts, out=sref)
                 jerk += sref
                 np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
-                np.subtract(sref[1 : n + 1], sref[0:n], out=xr[:, 3])
+                np.subtract(sref[1 : n + 1], sref[0:n], out=self._xr[:, 3])
                 self._sref_last = float(sref[n])
-                xr[:, 4] = alpha[0:n]
-                xr[:, 5] = omega[0:n]
-            else:
-                xr[:, 3] = alpha[0:n]
-                xr[:, 4] = omega[0:n]
             self._xr_valid = True
         self._xp1, self._xp2, self._xp3 = x1, x2, x3
         dhat = d - self._d_prev

@@ -98,6 +98,15 @@ class EsoMpcLaw:
         self._p_next, self._p_now, self._p_y = p[:, 1 : n + 1], p[:, :n], p[:2, :n]
         self._xr_inc = self._xr[:, :3].T
         self._xr_y = self._xr[:, nx - 2 :].T
+        # Single elements are read and written through memoryviews of the same buffers
+        # (Python floats in and out, about half the cost of ndarray indexing); the arrays
+        # serve the vector operations.
+        self._alpha_m, self._omega_m, self._acc_m = (
+            memoryview(self._alpha),
+            memoryview(self._omega),
+            memoryview(self._acc),
+        )
+        self._xbar_m, self._xref_m = memoryview(self._xbar), memoryview(self._xref)
         self._u_prev = 0.0
         self._xp1 = self._xp2 = self._xp3 = 0.0
         self._d_prev = 0.0
@@ -114,10 +123,10 @@ class EsoMpcLaw:
 
     def _swash_ref(self, j: int) -> float:
         """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
-        e, acc = self.eq17, self._acc
-        a_j = acc.item(j)  # .item(): Python floats, not numpy scalars, for the arithmetic
-        jerk = (acc.item(j + 1) - a_j) / self.ts_s
-        return (jerk + e.a3 * a_j + e.a2 * self._omega.item(j)) / e.b
+        e, acc = self.eq17, self._acc_m  # memoryview: Python floats for the arithmetic
+        a_j = acc[j]
+        jerk = (acc[j + 1] - a_j) / self.ts_s
+        return (jerk + e.a3 * a_j + e.a2 * self._omega_m[j]) / e.b
 
     def _cos_of(self, fin_angle_rad: float) -> float:
         if not self.kinematic:
@@ -170,6 +179,7 @@ class EsoMpcLaw:
         cmd = lim if command_rad > lim else (-lim if command_rad < -lim else command_rad)
         # 1. planner preview and advance (eq. 22, 26)
         alpha, omega, acc = self._alpha, self._omega, self._acc
+        am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
         rate = 0.0
         if self.command_feedforward:
             rate = (cmd - self._cmd_prev) / self.ts_s
@@ -182,12 +192,12 @@ class EsoMpcLaw:
             # the old one shifted by a step plus one more planner step (identical numbers).
             buf = self._preview_buf
             buf[:-1] = buf[1:]  # α*, ω*, a* by one step; their last elements follow
-            alpha[-1], omega[-1], acc[-1] = self.td._advance(alpha.item(-2), omega.item(-2), cmd)
+            am[-1], wm[-1], acm[-1] = self.td._advance(am[-2], wm[-2], cmd)
         else:
             self.td.preview(cmd, alpha, omega, acc, rate, lim)
         self._preview_cmd = cmd if rate == 0.0 else math.nan
-        self.td.alpha = alpha.item(1)
-        self.td.omega = omega.item(1)
+        self.td.alpha = am[1]
+        self.td.omega = wm[1]
         # 2. ESO with the applied, saturated swashplate angle (eq. 30)
         u_app = swash_angle_rad
         if u_app > spec.u_max:
@@ -224,7 +234,7 @@ class EsoMpcLaw:
         # 3. incremental state and reference (eq. 20, 26)
         ts = self.ts_s
         xp2 = self._xp2
-        xb = self._xbar
+        xb = self._xbar_m
         n = mpc.n
         xb[0] = ts * xp2
         xb[1] = x2 - xp2
@@ -242,14 +252,14 @@ class EsoMpcLaw:
         if shifted and self._xr_valid:
             # the preview moved by one step, so does the stacked reference: one new block
             # (shifted as the flat X_r, the new block written by element: no views per step)
-            xref = self._xref
             nx = mpc.nx
-            xref[:-nx] = xref[nx:]
+            self._xref[:-nx] = self._xref[nx:]
+            xref = self._xref_m
             j = (n - 1) * nx  # the last block
-            a_n1, w_n1 = alpha.item(n - 1), omega.item(n - 1)
-            xref[j] = alpha.item(n) - a_n1
-            xref[j + 1] = omega.item(n) - w_n1
-            xref[j + 2] = acc.item(n) - acc.item(n - 1)
+            a_n1, w_n1 = am[n - 1], wm[n - 1]
+            xref[j] = am[n] - a_n1
+            xref[j + 1] = wm[n] - w_n1
+            xref[j + 2] = acm[n] - acm[n - 1]
             if self.lagged:
                 s_new = self._swash_ref(n)
                 xref[j + 3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
@@ -297,8 +307,8 @@ class EsoMpcLaw:
         elif u < spec.u_min:
             u = spec.u_min
         self._u_prev = u
-        tel.planned_reference_rad = alpha.item(0)
-        tel.planned_rate_rad_s = omega.item(0)
+        tel.planned_reference_rad = am[0]
+        tel.planned_rate_rad_s = wm[0]
         tel.swash_setpoint_rad = u
         tel.disturbance_estimate = d
         tel.qp_iterations = sv.iterations

@@ -98,6 +98,12 @@ class EsoMpcLaw:
         self._p_next, self._p_now, self._p_y = p[:, 1 : n + 1], p[:, :n], p[:2, :n]
         self._xr_inc = self._xr[:, :3].T
         self._xr_y = self._xr[:, nx - 2 :].T
+        # ... and, for the lagged model's reference swashplate over j = 0…n: a*(j+1), a*(j),
+        # ω*(j); then α_s*(j+1) − α_s*(j) into X_r's α_s column
+        self._acc_next, self._acc_now = self._acc[1:], self._acc[:-1]
+        self._omega_now = self._omega[: n + 1]
+        self._sref_next, self._sref_now = self._sref[1:], self._sref[:-1]
+        self._xr_sref = self._xr[:, 3]
         # Single elements are read and written through memoryviews of the same buffers
         # (Python floats in and out, about half the cost of ndarray indexing); the arrays
         # serve the vector operations.
@@ -277,14 +283,14 @@ class EsoMpcLaw:
                 # input): α_s* = (ȧ* + a3·a* + a2·ω*)/K_fb
                 e17 = self.eq17
                 jerk, sref = self._jerk, self._sref
-                np.subtract(acc[1 : n + 2], acc[0 : n + 1], out=jerk)
-                np.multiply(acc[0 : n + 1], e17.a3 * ts, out=sref)
+                np.subtract(self._acc_next, self._acc_now, out=jerk)
+                np.multiply(self._acc_now, e17.a3 * ts, out=sref)
                 jerk += sref
-                np.multiply(omega[0 : n + 1], e17.a2 * ts, out=sref)
+                np.multiply(self._omega_now, e17.a2 * ts, out=sref)
                 jerk += sref
                 np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
-                np.subtract(sref[1 : n + 1], sref[0:n], out=self._xr[:, 3])
-                self._sref_last = float(sref[n])
+                np.subtract(self._sref_next, self._sref_now, out=self._xr_sref)
+                self._sref_last = sref.item(n)
             self._xr_valid = True
         self._xp1, self._xp2, self._xp3 = x1, x2, x3
         dhat = d - self._d_prev

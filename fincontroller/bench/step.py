@@ -2,12 +2,15 @@
 
 A closed-loop step response (0 → 40°, 18 kn, 0.02° sensor noise) is recorded once with the
 offline simulator (``hil.sim``; ``--source nominal`` uses the controller's own model instead),
-then replayed: every fin-loop step feeds the recorded measurements to a fresh law + PD and
-times ``law.step`` + ``pd.step`` (wall clock, ``fin_step_us``; and the thread's CPU time,
-``fin_step_cpu_us``, which a descheduled thread does not accumulate — on a shared machine the
-difference is the scheduler, not the code). Each QP the law hands its backend is also solved by
-an independent exact solver (quadprog, cold) in the paper's unreduced form (2N variables,
-eq. 24), and the largest difference of η is reported.
+then replayed twice, each time through a fresh law + PD fed the recorded measurements. The
+timed pass times ``law.step`` + ``pd.step`` and nothing else (wall clock, ``fin_step_us``; and
+the thread's CPU time, ``fin_step_cpu_us``, which a descheduled thread does not accumulate — on
+a shared machine the difference is the scheduler, not the code). The checked pass replays the
+same steps with the backend's solver call timed (``qp_solve_us``) and every step's QP kept:
+each is solved again by an independent exact solver (quadprog, cold) in the paper's unreduced
+form (2N variables, eq. 24), and the largest difference of η is reported; so is the largest
+difference between the two passes' set-points (0 when the backend is deterministic), which
+ties the checked answers to the timed steps.
 """
 
 from __future__ import annotations
@@ -20,8 +23,10 @@ import time
 
 import numpy as np
 
+from fincontroller.control.config import ControllerConfig
 from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
 from fincontroller.control.model import eq17_coefficients
+from fincontroller.control.mpc import CondensedMpc
 from fincontroller.control.qp import QuadprogReference
 from fincontroller.control.registry import swash_pd_from_config
 from fincontroller.controller_config import load_controller_config
@@ -79,48 +84,31 @@ def _stats(a: np.ndarray) -> dict[str, float]:
     return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": float(a.max()) if a.size else 0.0}
 
 
-def main(args: argparse.Namespace) -> int:
-    overrides = [f"mpc.horizon={args.horizon}", f"mpc.solver.backend={args.backend}", *args.set]
-    cfg = load_controller_config(overrides=overrides)
-    if args.source == "hil":
-        cmd, fin, swm = _record_hil(overrides)
-    else:
-        cmd, fin, swm = _record_nominal(cfg)
+Recording = tuple[list[float], list[float], list[float]]
+
+
+def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, np.ndarray]:
+    """Replay ``steps`` fin steps through a fresh law + PD, timing ``law.step`` + ``pd.step``.
+
+    Nothing else runs between the two clock reads: the solver call is not wrapped and no
+    QP is copied here (the checked pass does both), so the step is timed as the service runs it.
+    """
     law = build_eso_mpc(cfg)
     pd = swash_pd_from_config(cfg)
-    ref = QuadprogReference(law.mpc.H_eta, law.mpc.L_eta)  # the paper's unreduced QP
-    be = law.solver.backend
-    inner = be.solve
-    qp_ns: list[int] = []
-
-    def timed_solve(g, lb, ub):  # wraps the backend: time only the solver call
-        t0 = time.perf_counter_ns()
-        ok = inner(g, lb, ub)
-        qp_ns.append(time.perf_counter_ns() - t0)
-        return ok
-
-    be.solve = timed_solve  # type: ignore[method-assign]
-    step_ns = np.empty(args.steps, dtype=np.int64)
-    cpu_ns = np.empty(args.steps, dtype=np.int64)
-    cpu = time.thread_time_ns
-    iters: list[int] = []
-    solved = np.zeros(args.steps, dtype=bool)
-    fallbacks = 0
-    n_rec = len(cmd)
-    cmd_l, fin_l, swm_l = cmd.tolist(), fin.tolist(), swm.tolist()
-    mpc = law.mpc
-    # The reference solves after the timed loop, on each step's QP kept in preallocated rows:
-    # solving it in between would time the step after a quadprog call (its caches), and new
-    # arrays each step (garbage, collections) would time the bench, not the step.
-    lo0, hi0 = mpc.bounds()
-    qp_g = np.empty((args.steps, mpc.g.size))
-    qp_lo = np.empty((args.steps, lo0.size))
-    qp_hi = np.empty((args.steps, hi0.size))
-    qp_sigma = np.empty((args.steps, law.solver.eta.size))
+    sv = law.solver
+    cmd_l, fin_l, swm_l = rec
+    n_rec = len(cmd_l)
+    step_ns = np.empty(steps, dtype=np.int64)
+    cpu_ns = np.empty(steps, dtype=np.int64)
+    setpoint = np.empty(steps)
+    solved = np.zeros(steps, dtype=bool)
+    iters = np.zeros(steps, dtype=np.int64)
+    fallback = np.zeros(steps, dtype=bool)
     perf = time.perf_counter_ns
+    cpu = time.thread_time_ns
     gc.collect()
     gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
-    for k in range(args.steps):
+    for k in range(steps):
         i = k % n_rec
         if i == 0:
             law.reset(fin_l[0], swm_l[0])
@@ -131,26 +119,106 @@ def main(args: argparse.Namespace) -> int:
         pd.step(sp, swm_l[i])
         step_ns[k] = perf() - t0
         cpu_ns[k] = cpu() - c0
-        sv = law.solver
-        if not sv.skipped:
-            solved[k] = True
-            iters.append(sv.iterations)
-            fallbacks += int(sv.last_fallback)
+        setpoint[k] = sp
+        solved[k] = not sv.skipped
+        iters[k] = sv.iterations
+        fallback[k] = sv.last_fallback
+    gc.unfreeze()
+    return {
+        "step_ns": step_ns,
+        "cpu_ns": cpu_ns,
+        "setpoint": setpoint,
+        "solved": solved,
+        "iters": iters[solved],
+        "fallbacks": fallback,
+    }
+
+
+def _checked_pass(
+    cfg: ControllerConfig, rec: Recording, steps: int
+) -> tuple[CondensedMpc, dict[str, np.ndarray]]:
+    """The same replay through another fresh law + PD, the solver call timed, every QP kept.
+
+    The reference solves after the loop, on each step's QP kept in preallocated rows: solving
+    it in between would time the step after a quadprog call (its caches), and new arrays each
+    step (garbage, collections) would time the bench, not the step.
+    """
+    law = build_eso_mpc(cfg)
+    pd = swash_pd_from_config(cfg)
+    sv = law.solver
+    mpc = law.mpc
+    be = sv.backend
+    inner = be.solve
+    qp_ns: list[int] = []
+
+    def timed_solve(g, lb, ub):  # wraps the backend: time only the solver call
+        t0 = time.perf_counter_ns()
+        ok = inner(g, lb, ub)
+        qp_ns.append(time.perf_counter_ns() - t0)
+        return ok
+
+    be.solve = timed_solve  # type: ignore[method-assign]
+    cmd_l, fin_l, swm_l = rec
+    n_rec = len(cmd_l)
+    lo0, hi0 = mpc.bounds()
+    qp_g = np.empty((steps, mpc.g.size))
+    qp_lo = np.empty((steps, lo0.size))
+    qp_hi = np.empty((steps, hi0.size))
+    qp_sigma = np.empty((steps, sv.eta.size))
+    setpoint = np.empty(steps)
+    gc.collect()
+    gc.freeze()
+    for k in range(steps):
+        i = k % n_rec
+        if i == 0:
+            law.reset(fin_l[0], swm_l[0])
+            pd.reset(0.0)
+        sp = law.step(cmd_l[i], fin_l[i], swm_l[i])
+        pd.step(sp, swm_l[i])
+        setpoint[k] = sp
         lo, hi = mpc.bounds()
         qp_g[k] = mpc.g
         qp_lo[k] = lo
         qp_hi[k] = hi
         qp_sigma[k] = sv.eta
     gc.unfreeze()
+    return mpc, {
+        "qp_ns": np.array(qp_ns),
+        "g": qp_g,
+        "lo": qp_lo,
+        "hi": qp_hi,
+        "sigma": qp_sigma,
+        "setpoint": setpoint,
+    }
+
+
+def main(args: argparse.Namespace) -> int:
+    overrides = [f"mpc.horizon={args.horizon}", f"mpc.solver.backend={args.backend}", *args.set]
+    cfg = load_controller_config(overrides=overrides)
+    if args.source == "hil":
+        cmd, fin, swm = _record_hil(overrides)
+    else:
+        cmd, fin, swm = _record_nominal(cfg)
+    rec = (cmd.tolist(), fin.tolist(), swm.tolist())
+    timed = _timed_pass(cfg, rec, args.steps)
+    mpc, checked = _checked_pass(cfg, rec, args.steps)
+    ref = QuadprogReference(mpc.H_eta, mpc.L_eta)  # the paper's unreduced QP
     max_diff = 0.0
-    for g, lo, hi, sigma in zip(qp_g, qp_lo, qp_hi, qp_sigma, strict=True):
+    for g, lo, hi, sigma in zip(
+        checked["g"], checked["lo"], checked["hi"], checked["sigma"], strict=True
+    ):
         if ref.solve(*mpc.eta_problem_of(g, lo, hi)):
             max_diff = max(max_diff, float(np.max(np.abs(mpc.eta_of(sigma) - ref.x))))
         else:
             max_diff = math.inf
+    # the checked pass must have run the same steps as the timed one (the same set-points)
+    replay_diff = float(np.max(np.abs(timed["setpoint"] - checked["setpoint"])))
+    step_ns, cpu_ns, solved = timed["step_ns"], timed["cpu_ns"], timed["solved"]
+    qp_ns = checked["qp_ns"]
+    it = timed["iters"]
+    fallbacks = int(timed["fallbacks"].sum())
     us = step_ns / 1e3
-    qp_us = np.array(qp_ns) / 1e3
-    it = np.array(iters)
+    qp_us = qp_ns / 1e3
     out = {
         "horizon": args.horizon,
         "backend": args.backend,
@@ -168,6 +236,7 @@ def main(args: argparse.Namespace) -> int:
         "qp_skipped_fraction": 1.0 - solved.sum() / args.steps,
         "qp_fallbacks": fallbacks,
         "max_abs_diff_vs_reference": max_diff,
+        "setpoint_diff_timed_vs_checked": replay_diff,
         "source": args.source,
     }
     if args.json:

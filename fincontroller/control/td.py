@@ -138,17 +138,21 @@ class TrackingDifferentiator:
         a_list = [a]
         w_list = [w]
         acc_list = []
+        nr0 = -r0
         for _ in range(n):
             a0 = h0 * (w - rate)
             y = (a - c) + a0
-            a1 = sqrt(d * (d + 8.0 * abs(y)))
+            ay = abs(y)
+            a1 = sqrt(d * (d + 8.0 * ay))
             sy_ = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else 0.0)
             a2 = a0 + sy_ * (a1 - d) * 0.5
-            sy = 1.0 if -d < y < d else (0.5 if (y == d or y == -d) else 0.0)
+            # fsg(·, d) as in fhan, with −d < y < d written |y| < d and y = ±d as |y| = d
+            sy = 1.0 if ay < d else (0.5 if ay == d else 0.0)
             aa = (a0 + y - a2) * sy + a2
-            sa = 1.0 if -d < aa < d else (0.5 if (aa == d or aa == -d) else 0.0)
+            aa_abs = abs(aa)
+            sa = 1.0 if aa_abs < d else (0.5 if aa_abs == d else 0.0)
             sg = 1.0 if aa > 0.0 else (-1.0 if aa < 0.0 else 0.0)
-            fh = -r0 * (aa / d - sg) * sa - r0 * sg
+            fh = nr0 * (aa / d - sg) * sa - r0 * sg
             a_next = a + ts * w
             w_next = w + ts * fh
             if kinematic:

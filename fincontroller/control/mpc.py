@@ -42,14 +42,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import accumulate
 
 import numpy as np
 import scipy.linalg
 
 from fincontroller.control.model import LinearModel
-
-# ufunc method: no Python-level wrapper on the hot path
-_acc = np.add.accumulate
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,16 +239,16 @@ class CondensedMpc:
         """σ = −H_σ⁻¹g, the closed-form optimum when no constraint binds."""
         np.dot(self.K_unc, self.g, out=out)
 
-    def violation(self, sigma: np.ndarray, work: np.ndarray) -> float:
+    def violation(self, sigma: np.ndarray) -> float:
         """Largest constraint violation of σ (≤ 0 when feasible), inf if σ is not finite.
 
         Uses the scalar bounds of :meth:`_bounds` (every row has the same bounds, every box
-        bound but the first too): one running sum, then the extremes over Python floats
-        (the builtin max/min of ~20 floats cost less than numpy's reductions on them).
+        bound but the first too): one running sum, then the extremes, all over Python floats
+        (for ~20 floats cheaper than numpy's calls; the running sum adds in the same order
+        as ``np.add.accumulate``).
         """
-        _acc(sigma, out=work)  # T·σ
-        t = work.tolist()
         s = sigma.tolist()
+        t = list(accumulate(s))  # T·σ
         s0 = s[0]
         rest = s[1:]
         a = max(t) - self._row_hi
@@ -306,7 +304,6 @@ class MpcSolver:
     """
 
     __slots__ = (
-        "_w1",
         "backend",
         "eta",
         "eta_unc",
@@ -327,7 +324,6 @@ class MpcSolver:
         nv = mpc.n_var
         self.eta = np.zeros(nv)
         self.eta_unc = np.zeros(nv)
-        self._w1 = np.zeros(nv)
         self.iterations = 0
         self.skipped = False
         self.last_fallback = False
@@ -340,7 +336,7 @@ class MpcSolver:
         mpc = self.mpc
         mpc.unconstrained(self.eta_unc)
         self.iterations = 0
-        if mpc.violation(self.eta_unc, self._w1) <= self.feas_tol:
+        if mpc.violation(self.eta_unc) <= self.feas_tol:
             self.eta[:] = self.eta_unc
             self.skipped = True
             self.last_fallback = False
@@ -354,7 +350,7 @@ class MpcSolver:
             ok = bool(be.solve(mpc.g, lo, hi))  # type: ignore[attr-defined]
             self.iterations = int(be.iterations)  # type: ignore[attr-defined]
             x = be.x  # type: ignore[attr-defined]
-            ok = ok and mpc.violation(x, self._w1) <= self.feas_tol
+            ok = ok and mpc.violation(x) <= self.feas_tol
         except Exception:  # a solver failure never raises into the loop
             ok = False
         if ok:

@@ -1,0 +1,75 @@
+"""CondensedMpc.violation against the constraints written out (eq. 37, 38), incl. non-finite σ."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fincontroller.control.model import PhysicalParams, fin_model
+from fincontroller.control.mpc import CondensedMpc, MpcSpec
+
+TS = 0.005
+UMAX = math.radians(30.0)
+DU = math.radians(750.0) * TS
+
+
+@pytest.fixture(scope="module")
+def mpc() -> CondensedMpc:
+    p = PhysicalParams(
+        pump_flow_max_m3_s=130e-6 * 1460.0 / 60.0,
+        swash_full_rad=UMAX,
+        area_m2=9.606e-3,
+        rocker_radius_m=0.3005,
+        bulk_modulus_pa=7.0e8,
+        line_volume_m3=3.5e-3,
+        inertia_kg_m2=1000.0,
+        leakage_m3_s_pa=1.1e-11,
+        viscous_n_m_s_rad=0.0,
+    )
+    e, model = fin_model(p, TS, "zoh", swash_tau_s=0.010)
+    spec = MpcSpec(20, 1e4, 1e2, 1e3, 1e3, -UMAX, UMAX, -DU, DU)
+    return CondensedMpc(model, spec, phi=1.0 / e.b)
+
+
+def literal_violation(mpc: CondensedMpc, sigma: np.ndarray) -> float:
+    """max over l − Lσ and Lσ − u for the rows (T·σ) and the box, from the bound arrays."""
+    lo, hi = mpc.bounds()
+    n = mpc.n
+    rows = np.cumsum(sigma)
+    return float(
+        max(
+            np.max(rows - hi[n:]),
+            np.max(lo[n:] - rows),
+            np.max(sigma - hi[:n]),
+            np.max(lo[:n] - sigma),
+        )
+    )
+
+
+def test_equals_the_constraints_written_out(mpc: CondensedMpc) -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        u_prev = rng.uniform(-UMAX, UMAX)
+        dhat = rng.normal(scale=2.0)
+        scale = rng.uniform(1.0, 1.4)
+        mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), u_prev, dhat, scale)
+        sigma = rng.normal(scale=DU * rng.choice([0.1, 1.0, 3.0]), size=mpc.n)
+        assert mpc.violation(sigma) == pytest.approx(literal_violation(mpc, sigma), abs=1e-15)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("where", [0, 1, 7, 19])
+def test_non_finite_sigma_anywhere_is_infinitely_violating(mpc, bad, where) -> None:
+    mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), 0.0, 0.0)
+    sigma = np.zeros(mpc.n)
+    sigma[where] = bad
+    assert mpc.violation(sigma) == math.inf
+
+
+def test_overflowing_running_sum_is_infinitely_violating(mpc) -> None:
+    mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), 0.0, 0.0)
+    sigma = np.zeros(mpc.n)
+    sigma[3:5] = 1e308  # each finite, their sum is not
+    assert mpc.violation(sigma) == math.inf

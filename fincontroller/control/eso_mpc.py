@@ -73,9 +73,13 @@ class EsoMpcLaw:
         self.telemetry = FinLoopTelemetry()
         n = self.mpc.n
         nx = self.mpc.nx
-        self._alpha = np.zeros(n + 3)
-        self._omega = np.zeros(n + 3)
-        self._acc = np.zeros(n + 2)
+        # The preview α*, ω* (n + 3 each) and a* (n + 2) live back to back in one buffer with
+        # one spare slot at the end, so that shifting the buffer by one element shifts all
+        # three; each one's last element (which receives its neighbour's first) is rewritten.
+        self._preview_buf = buf = np.zeros(3 * (n + 3))
+        self._alpha = buf[: n + 3]
+        self._omega = buf[n + 3 : 2 * (n + 3)]
+        self._acc = buf[2 * (n + 3) : -1]
         self.lagged = nx == 6  # the model carries the swashplate lag (state α_s)
         self._jerk = np.zeros(n + 1)
         self._sref = np.zeros(n + 1)
@@ -87,6 +91,28 @@ class EsoMpcLaw:
         self._xbar = self._z[:nx]
         self._xref = self._z[nx:]
         self._xr = self._xref.reshape(n, nx)
+        # Views for the full rebuild of X_r, made once (the buffers never move): with the
+        # preview as rows P = [α*; ω*; a*], one subtraction gives every block's Δx1, Δx2, Δx3
+        # and one copy its y = [α*, ω*].
+        p = buf.reshape(3, n + 3)
+        self._p_next, self._p_now, self._p_y = p[:, 1 : n + 1], p[:, :n], p[:2, :n]
+        self._xr_inc = self._xr[:, :3].T
+        self._xr_y = self._xr[:, nx - 2 :].T
+        # ... and, for the lagged model's reference swashplate over j = 0…n: a*(j+1), a*(j),
+        # ω*(j); then α_s*(j+1) − α_s*(j) into X_r's α_s column
+        self._acc_next, self._acc_now = self._acc[1:], self._acc[:-1]
+        self._omega_now = self._omega[: n + 1]
+        self._sref_next, self._sref_now = self._sref[1:], self._sref[:-1]
+        self._xr_sref = self._xr[:, 3]
+        # Single elements are read and written through memoryviews of the same buffers
+        # (Python floats in and out, about half the cost of ndarray indexing); the arrays
+        # serve the vector operations.
+        self._alpha_m, self._omega_m, self._acc_m = (
+            memoryview(self._alpha),
+            memoryview(self._omega),
+            memoryview(self._acc),
+        )
+        self._xbar_m, self._xref_m = memoryview(self._xbar), memoryview(self._xref)
         self._u_prev = 0.0
         self._xp1 = self._xp2 = self._xp3 = 0.0
         self._d_prev = 0.0
@@ -103,10 +129,10 @@ class EsoMpcLaw:
 
     def _swash_ref(self, j: int) -> float:
         """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
-        e, acc = self.eq17, self._acc
-        a_j = acc.item(j)  # .item(): Python floats, not numpy scalars, for the arithmetic
-        jerk = (acc.item(j + 1) - a_j) / self.ts_s
-        return (jerk + e.a3 * a_j + e.a2 * self._omega.item(j)) / e.b
+        e, acc = self.eq17, self._acc_m  # memoryview: Python floats for the arithmetic
+        a_j = acc[j]
+        jerk = (acc[j + 1] - a_j) / self.ts_s
+        return (jerk + e.a3 * a_j + e.a2 * self._omega_m[j]) / e.b
 
     def _cos_of(self, fin_angle_rad: float) -> float:
         if not self.kinematic:
@@ -159,6 +185,7 @@ class EsoMpcLaw:
         cmd = lim if command_rad > lim else (-lim if command_rad < -lim else command_rad)
         # 1. planner preview and advance (eq. 22, 26)
         alpha, omega, acc = self._alpha, self._omega, self._acc
+        am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
         rate = 0.0
         if self.command_feedforward:
             rate = (cmd - self._cmd_prev) / self.ts_s
@@ -169,15 +196,14 @@ class EsoMpcLaw:
         if shifted:
             # Held command and the planner advanced along the last preview: the new preview is
             # the old one shifted by a step plus one more planner step (identical numbers).
-            alpha[:-1] = alpha[1:]
-            omega[:-1] = omega[1:]
-            acc[:-1] = acc[1:]
-            alpha[-1], omega[-1], acc[-1] = self.td._advance(alpha.item(-2), omega.item(-2), cmd)
+            buf = self._preview_buf
+            buf[:-1] = buf[1:]  # α*, ω*, a* by one step; their last elements follow
+            am[-1], wm[-1], acm[-1] = self.td._advance(am[-2], wm[-2], cmd)
         else:
             self.td.preview(cmd, alpha, omega, acc, rate, lim)
         self._preview_cmd = cmd if rate == 0.0 else math.nan
-        self.td.alpha = alpha.item(1)
-        self.td.omega = omega.item(1)
+        self.td.alpha = am[1]
+        self.td.omega = wm[1]
         # 2. ESO with the applied, saturated swashplate angle (eq. 30)
         u_app = swash_angle_rad
         if u_app > spec.u_max:
@@ -186,7 +212,12 @@ class EsoMpcLaw:
             u_app = spec.u_min
         # Kinematic input transformation: the pump flow turns the fin at Q/(A_e·R·cos α), so
         # the linear model's input is the rate-equivalent swashplate v = α_s/cos α.
-        c = self._cos_of(fin_angle_rad)
+        if self.kinematic:  # _cos_of, inlined
+            c = math.cos(fin_angle_rad)
+            if not c > self._cos_floor:
+                c = self._cos_floor
+        else:
+            c = 1.0
         inv_c = 1.0 / c
         eso = self.eso
         if self.eso_input_measured:
@@ -209,8 +240,7 @@ class EsoMpcLaw:
         # 3. incremental state and reference (eq. 20, 26)
         ts = self.ts_s
         xp2 = self._xp2
-        xb = self._xbar
-        xr = self._xr
+        xb = self._xbar_m
         n = mpc.n
         xb[0] = ts * xp2
         xb[1] = x2 - xp2
@@ -227,42 +257,40 @@ class EsoMpcLaw:
             xb[4] = xp2
         if shifted and self._xr_valid:
             # the preview moved by one step, so does the stacked reference: one new block
-            xr[:-1] = xr[1:]
-            last = xr[n - 1]
-            last[0] = alpha.item(n) - alpha.item(n - 1)
-            last[1] = omega.item(n) - omega.item(n - 1)
-            last[2] = acc.item(n) - acc.item(n - 1)
+            # (shifted as the flat X_r, the new block written by element: no views per step)
+            nx = mpc.nx
+            self._xref[:-nx] = self._xref[nx:]
+            xref = self._xref_m
+            j = (n - 1) * nx  # the last block
+            a_n1, w_n1 = am[n - 1], wm[n - 1]
+            xref[j] = am[n] - a_n1
+            xref[j + 1] = wm[n] - w_n1
+            xref[j + 2] = acm[n] - acm[n - 1]
             if self.lagged:
                 s_new = self._swash_ref(n)
-                last[3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
+                xref[j + 3] = s_new - self._sref_last  # α_s*(n−1) now = α_s*(n) of the last preview
                 self._sref_last = s_new
-                last[4] = alpha[n - 1]
-                last[5] = omega[n - 1]
+                xref[j + 4] = a_n1
+                xref[j + 5] = w_n1
             else:
-                last[3] = alpha[n - 1]
-                last[4] = omega[n - 1]
+                xref[j + 3] = a_n1
+                xref[j + 4] = w_n1
         else:
-            np.subtract(alpha[1 : n + 1], alpha[0:n], out=xr[:, 0])
-            np.subtract(omega[1 : n + 1], omega[0:n], out=xr[:, 1])
-            np.subtract(acc[1 : n + 1], acc[0:n], out=xr[:, 2])
+            np.subtract(self._p_next, self._p_now, out=self._xr_inc)  # Δα*, Δω*, Δa*
+            self._xr_y[:] = self._p_y  # α*, ω*
             if self.lagged:
                 # reference swashplate realising the planned jerk (eq. 17 solved for the
                 # input): α_s* = (ȧ* + a3·a* + a2·ω*)/K_fb
                 e17 = self.eq17
                 jerk, sref = self._jerk, self._sref
-                np.subtract(acc[1 : n + 2], acc[0 : n + 1], out=jerk)
-                np.multiply(acc[0 : n + 1], e17.a3 * ts, out=sref)
+                np.subtract(self._acc_next, self._acc_now, out=jerk)
+                np.multiply(self._acc_now, e17.a3 * ts, out=sref)
                 jerk += sref
-                np.multiply(omega[0 : n + 1], e17.a2 * ts, out=sref)
+                np.multiply(self._omega_now, e17.a2 * ts, out=sref)
                 jerk += sref
                 np.multiply(jerk, 1.0 / (ts * e17.b), out=sref)
-                np.subtract(sref[1 : n + 1], sref[0:n], out=xr[:, 3])
-                self._sref_last = float(sref[n])
-                xr[:, 4] = alpha[0:n]
-                xr[:, 5] = omega[0:n]
-            else:
-                xr[:, 3] = alpha[0:n]
-                xr[:, 4] = omega[0:n]
+                np.subtract(self._sref_next, self._sref_now, out=self._xr_sref)
+                self._sref_last = sref.item(n)
             self._xr_valid = True
         self._xp1, self._xp2, self._xp3 = x1, x2, x3
         dhat = d - self._d_prev
@@ -285,8 +313,8 @@ class EsoMpcLaw:
         elif u < spec.u_min:
             u = spec.u_min
         self._u_prev = u
-        tel.planned_reference_rad = alpha.item(0)
-        tel.planned_rate_rad_s = omega.item(0)
+        tel.planned_reference_rad = am[0]
+        tel.planned_rate_rad_s = wm[0]
         tel.swash_setpoint_rad = u
         tel.disturbance_estimate = d
         tel.qp_iterations = sv.iterations

@@ -21,6 +21,7 @@ import signal
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -327,16 +328,26 @@ class PlantNode:
         if not self.bus.healthy:
             self.bus.reconnect(self.t_s)
 
-    def run(self, stop: Any) -> None:
-        start = time.monotonic()
+    def run(
+        self,
+        stop: Any,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        """Tick on ``clock`` until ``stop()``; a stall of this process ≥ ``stall_report_ms``
+        is reported when the loop runs again, or when it ends (stopped during the stall)."""
+        start = clock()
         done = 0
         duration = self.cfg.node.duration_s
+        report_s = 1e-3 * self.cfg.node.stall_report_ms
+        last = start  # when the loop last ran
         while not stop():
-            now = time.monotonic()
+            now = clock()
+            last = now
             due = int((now - start) / TICK_S)
             if due <= done:
                 wake = start + (done + 1) * TICK_S
-                time.sleep(max(0.0, wake - time.monotonic()))
+                sleep(max(0.0, wake - clock()))
                 continue
             # Scheduling jitter of a tick or two is caught up. A longer stall of this process is
             # a stall of the *simulator*, not of the ship: the plant's time stands still for it
@@ -355,6 +366,9 @@ class PlantNode:
             done = due
             if duration is not None and self.t_s >= duration:
                 break
+        end = clock()
+        if end - last >= report_s:
+            report_stall("fin-hil plant", end - last, end)  # stopped while stalled
 
     def write_trace(self, path: str | Path) -> None:
         arr = np.array(self._trace, dtype=float).reshape(-1, 8)

@@ -8,6 +8,7 @@ Transport: ``serial`` ptys through the hub by default; ``FIN_HIL_TRANSPORT=socke
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -16,6 +17,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -35,37 +37,77 @@ TRANSPORT = os.environ.get("FIN_HIL_TRANSPORT", "serial")
 RIG_STALL_MS = 100.0
 RIG_RERUNS = 2
 
-_attempt: dict[str, object] = {"start": 0.0, "dirs": []}  # the running test's rig folders
+
+class _Attempt:
+    """What the rerun condition needs to know about the running attempt of a HIL test."""
+
+    def __init__(self) -> None:
+        self.nodeid = ""
+        self.start = math.inf  # no attempt running: no stall counts
+        self.failed_at = math.inf  # when the attempt's first failing report was made
+        self.dirs: list[Path] = []  # its rig folders (function-scoped: tmp_path)
+        self.pending: str | None = None  # its summary line, kept if it is rerun
+
+
+_attempt = _Attempt()
 _shared_dirs: list[Path] = []  # folders of module-scoped rigs that are up
 _voided: list[str] = []  # one line per rerun, for the terminal summary
 
 
 def rig_stalled(error: BaseException | None = None) -> bool:
-    """The rerun condition (pytest-rerunfailures): did a rig process of the failed test
-    report a stall ≥ RIG_STALL_MS (hil/stalls.py) while it ran?"""
+    """The rerun condition (pytest-rerunfailures): did a rig process of the failed attempt
+    report a stall ≥ RIG_STALL_MS (hil/stalls.py) that began during the attempt and before
+    its failure?"""
     if error is None:
         return False
-    dirs = [*_attempt["dirs"], *_shared_dirs]  # type: ignore[misc]
+    a = _attempt
+    dirs = [*a.dirs, *_shared_dirs]
     logs = [p for d in dirs for name in ("plant.log", "hub.log") for p in Path(d).rglob(name)]
-    stalls: list[Stall] = read_stalls(logs, float(_attempt["start"]), RIG_STALL_MS)  # type: ignore[arg-type]
+    stalls: list[Stall] = [
+        st
+        for st in read_stalls(logs, a.start, RIG_STALL_MS)
+        if a.start <= st.end_mono - 1e-3 * st.ms <= a.failed_at
+    ]
     if stalls:
-        worst = max(stalls, key=lambda s: s.ms)
-        _voided.append(
-            f"{os.environ.get('PYTEST_CURRENT_TEST', '?').split(' ')[0]}: {len(stalls)} rig "
-            f"stall(s) ≥ {RIG_STALL_MS:.0f} ms, longest {worst.who} {worst.ms:.0f} ms; "
-            f"failure was {type(error).__name__}: {str(error)[:200]}"
+        worst = max(stalls, key=lambda st: st.ms)
+        failure = " ".join(f"{type(error).__name__}: {error}".split())[:200]
+        a.pending = (
+            f"{a.nodeid}: {len(stalls)} rig stall(s) ≥ {RIG_STALL_MS:.0f} ms, longest "
+            f"{worst.who} {worst.ms:.0f} ms; the failure: {failure}"
         )
     return bool(stalls)
 
 
-#: the HIL tests' marker: rerun only a failure that coincides with a rig stall
+#: the HIL tests' marker: rerun only a failure that follows a rig stall
 rerun_if_rig_stalled = pytest.mark.flaky(reruns=RIG_RERUNS, condition=rig_stalled)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """A new attempt: before any of its fixtures, module-scoped ones included."""
+    global _attempt
+    _attempt = _Attempt()
+    _attempt.nodeid = item.nodeid
+    _attempt.start = time.monotonic()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    report = yield
+    if report.failed and _attempt.failed_at == math.inf:
+        _attempt.failed_at = time.monotonic()
+    return report
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.outcome == "rerun" and _attempt.pending is not None:
+        _voided.append(_attempt.pending)  # listed only for attempts that were rerun
+        _attempt.pending = None
 
 
 @pytest.fixture(autouse=True)
 def _rig_attempt(tmp_path: Path) -> Iterator[None]:
-    _attempt["start"] = time.monotonic()
-    _attempt["dirs"] = [tmp_path]
+    _attempt.dirs.append(tmp_path)
     yield
 
 
@@ -207,38 +249,44 @@ def start_session(
     workdir: Path, controller: str = "pid1", plant_faults: tuple[str, ...] = ()
 ) -> Session:
     rig = HilRig(workdir, transport=TRANSPORT, controller=controller)
-    rig.start_bus()
-    rig.start_plant(plant_faults, extra=[f"node.fault_file={workdir / 'faults.json'}"])
-    time.sleep(0.3)
-    rig.start_daemon()
-    rig.wait_for(lambda s: s["mode"] == "STANDBY", 5.0)
-    return Session(rig, Listener(rig))
+    try:
+        rig.start_bus()
+        rig.start_plant(plant_faults, extra=[f"node.fault_file={workdir / 'faults.json'}"])
+        time.sleep(0.3)
+        rig.start_daemon()
+        rig.wait_for(lambda s: s["mode"] == "STANDBY", 5.0)
+        return Session(rig, Listener(rig))
+    except BaseException:
+        rig.close()  # no processes left behind by a start that failed
+        raise
+
+
+@contextlib.contextmanager
+def running_session(workdir: Path) -> Iterator[Session]:
+    """A started rig with its listener, closed on the way out."""
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    s = start_session(workdir)
+    try:
+        yield s
+    finally:
+        s.listener.close()
+        s.rig.close()
 
 
 @pytest.fixture
 def session(tmp_path: Path) -> Iterator[Session]:
-    reason = _skip_reason()
-    if reason:
-        pytest.skip(reason)
-    s = start_session(tmp_path)
-    try:
+    with running_session(tmp_path) as s:
         yield s
-    finally:
-        s.listener.close()
-        s.rig.close()
 
 
 @pytest.fixture(scope="module")
 def shared_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
-    reason = _skip_reason()
-    if reason:
-        pytest.skip(reason)
     folder = tmp_path_factory.mktemp("hil")
     _shared_dirs.append(folder)
-    s = start_session(folder)
     try:
-        yield s
+        with running_session(folder) as s:
+            yield s
     finally:
-        s.listener.close()
-        s.rig.close()
         _shared_dirs.remove(folder)

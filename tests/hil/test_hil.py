@@ -37,18 +37,25 @@ def _hil_step(workdir, controller: str) -> dict:
     return hil
 
 
+@pytest.mark.flaky(reruns=0)  # repeats its rig runs itself (below), no rerun on top
 def test_step_with_mpc_over_can(tmp_path):
     """Settling within 10 % of the offline simulation, overshoot ≤ 0.5 %.
 
     Up to five runs: a host stall of this VM (tens of ms, docs/hil.md) during the MPC's
     braking phase holds the swashplate open and shows as overshoot; a controller that is
     wrong over CAN fails all five. (Three were not enough on 2026-12-13: one CI run had plant
-    stalls of 20–44 ms in all three, with overshoot 0.6 % and 2.2 %.)
+    stalls of 20–44 ms in all three, with overshoot 0.6 % and 2.2 %.) A run that cannot
+    start its step (the daemon tripped before it, e.g. on a start-up stall) counts as a miss.
     """
     offline = simulate("step-0-40", "mpc").metrics
     runs = []
     for attempt in range(5):
-        hil = _hil_step(tmp_path / f"run{attempt}", "mpc")
+        try:
+            hil = _hil_step(tmp_path / f"run{attempt}", "mpc")
+        except RuntimeError as exc:  # e.g. a trip before the step (a stall at start-up)
+            runs.append({"error": str(exc)})
+            print(f"run {attempt}: {exc}")
+            continue
         runs.append(hil)
         print(f"run {attempt}: HIL {hil['settling_time_s']} s {hil['overshoot_pct']} %, "
               f"plant stall max {hil['plant_stall_max_ms']} ms, "
@@ -278,6 +285,7 @@ def test_plant_killed_and_restarted(session):
     rig.wait_for(lambda st: abs(st["fin_angle_deg"]) < 0.5, 5.0)
 
 
+@pytest.mark.flaky(reruns=0)  # its own stall would excuse any failure of it
 def test_a_stalled_plant_process_trips_and_is_reported_as_a_rig_stall(session):
     """SIGSTOP the plant node for 300 ms, as a host stall would: the daemon's sensor timeout
     trips (the right answer), and the plant reports the stall in its log — the evidence

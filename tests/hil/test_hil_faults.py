@@ -6,6 +6,7 @@ In a module of its own so that the shared rig is torn down before the other HIL 
 
 from __future__ import annotations
 
+import json
 import time
 
 import pytest
@@ -35,6 +36,9 @@ FAULT_CASES = [
 def test_injected_fault_is_named_valve_neutral_and_reset_restores(shared_session, fault, name):
     s = shared_session
     rig = s.rig
+    if s.fault_file.exists() and json.loads(s.fault_file.read_text()):
+        s.inject()  # an earlier attempt failed with its fault still injected: clear it first
+        time.sleep(0.3)
     s.reset_to_standby()
     s.local_setpoint(5.0)
     rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 5.0) < 0.5, 5.0)

@@ -825,3 +825,15 @@ def test_swash_zero_a_tick_that_keeps_raising_goes_neutral_once_the_sample_is_st
     r.flush()
     assert r.valve[-1] == (0, 0.0)  # older than the sensor timeout: neutral
     r.close()
+
+
+@pytest.mark.parametrize("steps", ["0", "-3", "many"])
+def test_bench_step_refuses_a_bad_step_count(
+    steps: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fincontroller.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "step", "--steps", steps])
+    assert exc.value.code == 2
+    assert "--steps" in capsys.readouterr().err

@@ -71,5 +71,7 @@ def test_non_finite_sigma_anywhere_is_infinitely_violating(mpc, bad, where) -> N
 def test_overflowing_running_sum_is_infinitely_violating(mpc) -> None:
     mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), 0.0, 0.0)
     sigma = np.zeros(mpc.n)
-    sigma[3:5] = 1e308  # each finite, their sum is not
+    sigma[3:5] = 1e308  # each finite, their sum is not (caught by the row bound's check
+    # already: max(T·σ) is inf, so this does not isolate the check on the last running sum,
+    # which the NaN cases above do)
     assert mpc.violation(sigma) == math.inf

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import os
 import select
 import struct
 import threading
@@ -114,7 +115,49 @@ def open_bus(
         ser = getattr(bus, "_ser", None)
         if ser is not None:  # never block forever on a full tty buffer
             ser.write_timeout = cfg.serial_write_timeout_s
+            if isinstance(getattr(ser, "fd", None), int):
+                ser.write = TtyWriter(ser.fd, cfg.serial_write_timeout_s)
     return bus
+
+
+class TtyWriter:
+    """``write`` for a serial bus's non-blocking tty: the time-out bounds only the wait for
+    buffer space.
+
+    pyserial's own ``Serial.write`` checks its write time-out after every ``os.write``, also
+    after the last one: a frame written completely, by a thread that was preempted for longer
+    than the time-out during the call, is reported as ``SerialTimeoutException`` ("not
+    sent"), and three of those in a row take the bus down. Here a write that completes
+    never times out; a full buffer is waited on for at most ``timeout_s``, then the rest of
+    the frame is given up (``SerialTimeoutException``, as pyserial raises).
+    """
+
+    __slots__ = ("fd", "timeout_s")
+
+    def __init__(self, fd: int, timeout_s: float) -> None:
+        self.fd = fd
+        self.timeout_s = timeout_s
+
+    def __call__(self, data: bytes | bytearray) -> int:
+        import serial  # pyserial, present with the serial interface
+
+        view = memoryview(data)
+        deadline = -1.0
+        while view:
+            try:
+                view = view[os.write(self.fd, view) :]
+                continue
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError as exc:
+                raise serial.SerialException(f"write failed: {exc}") from exc
+            now = time.monotonic()
+            if deadline < 0.0:
+                deadline = now + self.timeout_s
+            if now >= deadline:
+                raise serial.SerialTimeoutException("Write timeout")
+            select.select((), (self.fd,), (), deadline - now)
+        return len(data)
 
 
 _TRANSIENT_ERRNOS = frozenset({errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR})

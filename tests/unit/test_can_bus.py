@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import tty
 import uuid
 from pathlib import Path
 
@@ -360,6 +361,65 @@ def _serial(path: str, **kw) -> BusConfig:
     return BusConfig(interface="serial", channel=path, **kw)
 
 
+def _raw_pty() -> tuple[int, int]:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(slave, False)  # as pyserial opens it (O_NONBLOCK)
+    return master, slave
+
+
+def test_tty_write_slowed_by_preemption_is_not_a_timeout(monkeypatch) -> None:
+    """A frame written completely is sent, however long the thread was off the CPU meanwhile
+    (pyserial's own write reports that as a write time-out, i.e. "not sent")."""
+    import serial
+
+    import fincontroller.can.bus as busmod
+
+    master, slave = _raw_pty()
+    real_write = os.write
+
+    def preempted_write(fd: int, data) -> int:
+        time.sleep(0.01)  # 5 × the 2 ms time-out, inside the call
+        return real_write(fd, data)
+
+    try:
+        monkeypatch.setattr(busmod.os, "write", preempted_write)
+        assert busmod.TtyWriter(slave, 0.002)(b"\xaa0123456789\xbb") == 12
+        monkeypatch.undo()
+        assert os.read(master, 64) == b"\xaa0123456789\xbb"
+        # the same through pyserial's write: the bytes went out, yet it raises
+        ser = serial.serial_for_url(os.ttyname(slave), timeout=0, write_timeout=0.002)
+        try:
+            monkeypatch.setattr(os, "write", preempted_write)
+            with pytest.raises(serial.SerialTimeoutException):
+                ser.write(b"\xaa0123456789\xbb")
+            monkeypatch.undo()
+            assert os.read(master, 64) == b"\xaa0123456789\xbb"
+        finally:
+            ser.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_tty_write_times_out_only_on_a_full_buffer() -> None:
+    import serial
+
+    from fincontroller.can.bus import TtyWriter
+
+    master, slave = _raw_pty()
+    try:
+        write = TtyWriter(slave, 0.02)
+        t0 = time.monotonic()
+        with pytest.raises(serial.SerialTimeoutException):
+            for _ in range(100_000):  # nobody reads the other end: the buffer fills
+                write(b"\x00" * 64)
+        assert 0.02 <= time.monotonic() - t0 < 5.0
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
 @needs_socat
 def test_serial_over_socat_both_directions(pty_pair: SocatPtyPair) -> None:
     codec = Codec()
@@ -369,6 +429,9 @@ def test_serial_over_socat_both_directions(pty_pair: SocatPtyPair) -> None:
         ManagedBus(_serial(pty_pair.b), receive=LOOP_INPUTS, codec=codec) as b,
     ):
         assert a.healthy and b.healthy
+        from fincontroller.can.bus import TtyWriter
+
+        assert isinstance(a.bus._ser.write, TtyWriter)  # not pyserial's write (see above)
         assert b.drain(4) == []  # nothing pending: does not wait
         a.send(_status(codec))  # filtered out on b
         for i in range(10):
@@ -420,7 +483,8 @@ def test_serial_vanished_bus_then_reconnect(pty_pair: SocatPtyPair) -> None:
     a = ManagedBus(_serial(pty_pair.a), receive=LOOP_INPUTS, codec=codec)
     b = ManagedBus(_serial(pty_pair.b), receive=LOOP_INPUTS, codec=codec)
     try:
-        assert a.send(_fin(codec, 1.0)) and len(_wait_drain(b, 1)) == 1
+        assert a.send(_fin(codec, 1.0)), a.last_error
+        assert len(_wait_drain(b, 1)) == 1
         pty_pair.kill()  # the "cable" is cut abruptly
         # neither side raises; both notice the loss within a few calls
         deadline = time.monotonic() + 2.0
@@ -435,7 +499,7 @@ def test_serial_vanished_bus_then_reconnect(pty_pair: SocatPtyPair) -> None:
         pty_pair.start()  # same link names, new ptys
         assert a.reconnect(100.0 + 10.0) and b.reconnect(100.0 + 10.0)
         assert a.reconnects == 1 and b.reconnects == 1
-        assert a.send(_fin(codec, 3.0))
+        assert a.send(_fin(codec, 3.0)), a.last_error
         got = _wait_drain(b, 1)
         assert codec.decode(got[0])[1]["FinAngle"] == 3.0
     finally:

@@ -360,7 +360,7 @@ class PlantNode:
             if late > n:
                 self.counts["frozen_ms"] += late - n
                 self.longest_freeze_ms = max(self.longest_freeze_ms, late - n)
-                if late >= self.cfg.node.stall_report_ms:
+                if late * TICK_S >= report_s:
                     report_stall("fin-hil plant", late * TICK_S, now)
             self.tick(n)
             done = due

@@ -7,30 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from fincontroller.control.model import PhysicalParams, fin_model
-from fincontroller.control.mpc import CondensedMpc, MpcSpec
-
-TS = 0.005
-UMAX = math.radians(30.0)
-DU = math.radians(750.0) * TS
+from fincontroller.control.eso_mpc import build_eso_mpc
+from fincontroller.control.mpc import CondensedMpc
+from fincontroller.controller_config import load_controller_config
 
 
 @pytest.fixture(scope="module")
 def mpc() -> CondensedMpc:
-    p = PhysicalParams(
-        pump_flow_max_m3_s=130e-6 * 1460.0 / 60.0,
-        swash_full_rad=UMAX,
-        area_m2=9.606e-3,
-        rocker_radius_m=0.3005,
-        bulk_modulus_pa=7.0e8,
-        line_volume_m3=3.5e-3,
-        inertia_kg_m2=1000.0,
-        leakage_m3_s_pa=1.1e-11,
-        viscous_n_m_s_rad=0.0,
-    )
-    e, model = fin_model(p, TS, "zoh", swash_tau_s=0.010)
-    spec = MpcSpec(20, 1e4, 1e2, 1e3, 1e3, -UMAX, UMAX, -DU, DU)
-    return CondensedMpc(model, spec, phi=1.0 / e.b)
+    """The MPC of the default controller configuration (lagged model, N = 20)."""
+    return build_eso_mpc(load_controller_config()).mpc
 
 
 def literal_violation(mpc: CondensedMpc, sigma: np.ndarray) -> float:
@@ -51,11 +36,11 @@ def literal_violation(mpc: CondensedMpc, sigma: np.ndarray) -> float:
 def test_equals_the_constraints_written_out(mpc: CondensedMpc) -> None:
     rng = np.random.default_rng(3)
     for _ in range(2000):
-        u_prev = rng.uniform(-UMAX, UMAX)
+        u_prev = rng.uniform(mpc.spec.u_min, mpc.spec.u_max)
         dhat = rng.normal(scale=2.0)
         scale = rng.uniform(1.0, 1.4)
         mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), u_prev, dhat, scale)
-        sigma = rng.normal(scale=DU * rng.choice([0.1, 1.0, 3.0]), size=mpc.n)
+        sigma = rng.normal(scale=mpc.spec.du_max * rng.choice([0.1, 1.0, 3.0]), size=mpc.n)
         assert mpc.violation(sigma) == pytest.approx(literal_violation(mpc, sigma), abs=1e-15)
 
 

@@ -5,7 +5,10 @@ offline simulator (``hil.sim``; ``--source nominal`` uses the controller's own m
 then replayed twice, each time through a fresh law + PD fed the recorded measurements. The
 timed pass times ``law.step`` + ``pd.step`` and nothing else (wall clock, ``fin_step_us``; and
 the thread's CPU time, ``fin_step_cpu_us``, which a descheduled thread does not accumulate — on
-a shared machine the difference is the scheduler, not the code). The checked pass replays the
+a shared machine the difference is the scheduler, not the code). With the ESO at the base tick
+(``mpc.eso.rate: base_tick``) the ticks between fin steps are replayed through ``law.observe``,
+each call timed alone (``observe_us``: the per-tick work outside the fin step). The checked
+pass replays the
 same steps with the backend's solver call timed (``qp_solve_us``) and every step's QP kept:
 each is solved again by an independent exact solver (quadprog, cold) in the paper's unreduced
 form (2N variables, eq. 24), and the largest difference of η is reported; so is the largest
@@ -59,7 +62,7 @@ def _record_hil(overrides: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
     r = simulate("step-0-40", "mpc", controller_overrides=overrides, noise_deg=0.02)
     tr = r.trace
-    return tr["command_rad"][::5], tr["fin_meas_rad"][::5], tr["swash_meas_rad"][::5]
+    return tr["command_rad"], tr["fin_meas_rad"], tr["swash_meas_rad"]
 
 
 def _record_nominal(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -69,17 +72,23 @@ def _record_nominal(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sw = 0.0
     law.reset(0.0, 0.0)
     cmd, fin, swm = [], [], []
+    ticks = round(cfg.fin_loop_period_s / cfg.base_tick_s)
+    per_tick = round(cfg.base_tick_s / 1e-4)
     for k in range(520):
         c = math.radians(40.0) if k >= 20 else 0.0
-        cmd.append(c)
-        fin.append(x[0])
-        swm.append(sw)
-        sp = law.step(c, x[0], sw)
-        for _ in range(50):
-            sw += (sp - sw) * 1e-4 / 0.010
-            x = x + 1e-4 * np.array(
-                [x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0])]
-            )
+        for j in range(ticks):
+            cmd.append(c)
+            fin.append(x[0])
+            swm.append(sw)
+            if j == 0:
+                sp = law.step(c, x[0], sw)
+            else:
+                law.observe(x[0], sw)
+            for _ in range(per_tick):
+                sw += (sp - sw) * 1e-4 / 0.010
+                x = x + 1e-4 * np.array(
+                    [x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0])]
+                )
     return np.array(cmd), np.array(fin), np.array(swm)
 
 
@@ -91,7 +100,13 @@ def _stats(a: np.ndarray) -> dict[str, float]:
     return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": float(a.max()) if a.size else 0.0}
 
 
+#: command, fin and swashplate samples of every base tick (the fin steps are every
+#: ``decimation``-th; the law observes the ticks in between when its ESO runs at the tick)
 Recording = tuple[list[float], list[float], list[float]]
+
+
+def _fin_steps(rec: Recording, decimation: int) -> int:
+    return len(rec[0]) // decimation
 
 
 def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, np.ndarray]:
@@ -104,7 +119,11 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
     pd = swash_pd_from_config(cfg)
     sv = law.solver
     cmd_l, fin_l, swm_l = rec
-    n_rec = len(cmd_l)
+    dec = round(cfg.fin_loop_period_s / cfg.base_tick_s)
+    n_rec = _fin_steps(rec, dec)
+    observing = law.observer_substeps > 1
+    observe = law.observe
+    observe_ns = np.empty((steps, dec - 1) if observing else (0, 0), dtype=np.int64)
     step_ns = np.empty(steps, dtype=np.int64)
     cpu_ns = np.empty(steps, dtype=np.int64)
     setpoint = np.empty(steps)
@@ -116,7 +135,7 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
     gc.collect()
     gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
     for k in range(steps):
-        i = k % n_rec
+        i = (k % n_rec) * dec
         if i == 0:
             law.reset(fin_l[0], swm_l[0])
             pd.reset(0.0)
@@ -126,6 +145,12 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
         pd.step(sp, swm_l[i])
         step_ns[k] = perf() - t0
         cpu_ns[k] = cpu() - c0
+        if observing:  # the ticks up to the next fin step: each observation timed alone
+            row = observe_ns[k]
+            for j in range(1, dec):
+                t0 = perf()
+                observe(fin_l[i + j], swm_l[i + j])
+                row[j - 1] = perf() - t0
         setpoint[k] = sp
         solved[k] = not sv.skipped
         iters[k] = sv.iterations
@@ -133,6 +158,7 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
     gc.unfreeze()
     return {
         "step_ns": step_ns,
+        "observe_ns": observe_ns.ravel(),
         "cpu_ns": cpu_ns,
         "setpoint": setpoint,
         "solved": solved,
@@ -166,7 +192,9 @@ def _checked_pass(
 
     be.solve = timed_solve  # type: ignore[method-assign]
     cmd_l, fin_l, swm_l = rec
-    n_rec = len(cmd_l)
+    dec = round(cfg.fin_loop_period_s / cfg.base_tick_s)
+    n_rec = _fin_steps(rec, dec)
+    observing = law.observer_substeps > 1
     lo0, hi0 = mpc.bounds()
     qp_g = np.empty((steps, mpc.g.size))
     qp_lo = np.empty((steps, lo0.size))
@@ -176,7 +204,7 @@ def _checked_pass(
     gc.collect()
     gc.freeze()
     for k in range(steps):
-        i = k % n_rec
+        i = (k % n_rec) * dec
         if i == 0:
             law.reset(fin_l[0], swm_l[0])
             pd.reset(0.0)
@@ -188,6 +216,9 @@ def _checked_pass(
         qp_lo[k] = lo
         qp_hi[k] = hi
         qp_sigma[k] = sv.eta
+        if observing:
+            for j in range(1, dec):
+                law.observe(fin_l[i + j], swm_l[i + j])
     gc.unfreeze()
     return mpc, {
         "qp_ns": np.array(qp_ns),
@@ -232,6 +263,8 @@ def main(args: argparse.Namespace) -> int:
         "steps": args.steps,
         "fin_step_us": _stats(us),
         "fin_step_cpu_us": _stats(cpu_ns / 1e3),
+        # one ESO sub-step on a base tick between fin steps (mpc.eso.rate: base_tick)
+        "observe_us": _stats(timed["observe_ns"] / 1e3) if timed["observe_ns"].size else None,
         # the same steps split by whether the QP was skipped or solved
         "fin_step_skipped_us": _stats(us[~solved]),
         "fin_step_solved_us": _stats(us[solved]),

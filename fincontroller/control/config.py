@@ -87,6 +87,9 @@ class EsoConfig:
     lam: float = bounded(1.0, min=1e-9, max=1e9, min_exclusive=True)
     input: str = bounded("setpoint", choices=("setpoint", "measured"))
     discretisation: str = bounded("euler", choices=("euler", "zoh"))
+    rate: str = bounded(
+        "fin_loop", choices=("fin_loop", "base_tick"), doc="ESO sampled every Ts or every tick"
+    )
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ mpc:
     lam: 1.0                        # λ of fal, on the scaled error θ³·e
     input: measured                 # u of eq. 30: measured swashplate (saturated) | setpoint
     discretisation: zoh             # model part of eq. 30: euler (as printed) | zoh (exact)
+    rate: base_tick                 # ESO sampled at: fin_loop (Ts, eq. 30 as written) | base_tick (every sensor sample)
   solver:
     backend: proxqp                 # proxqp | daqp
     eps_abs: 1.0e-9

@@ -7,7 +7,10 @@ Per fin-loop step k:
    no faster than the pump can follow — then advance the planner one step. While the command
    is held the previous preview (and stacked reference) is shifted by one step instead;
 2. ESO (eq. 30): prediction over the period just ended with the measured, saturated
-   swashplate angle, then correction with the newest fin angle;
+   swashplate angle, then correction with the newest fin angle. With ``observer_substeps``
+   > 1 (``mpc.eso.rate: base_tick``) eq. 30 runs at Ts/``observer_substeps`` on every base
+   tick's samples: :meth:`EsoMpcLaw.observe` does the sub-steps between fin steps, the fin
+   step the last one (sub-steps nobody observed are predicted without correction);
 3. incremental state x̄(k) = [x(k) − x(k−1); y(k−1)] (eq. 20) from the estimates (and the
    measured swashplate when the model carries its lag), built with Δx1 = Ts·x̂2(k−1) and
    y1 = x̂1(k) − Δx1 so that C̄x̄ = [x̂1(k), x̂2(k)]; reference incremental states from the
@@ -60,9 +63,18 @@ class EsoMpcLaw:
         command_feedforward: bool = True,
         eso_input_measured: bool = False,
         kinematic_compensation: bool = True,
+        observer_substeps: int = 1,
         name: str = "mpc",
     ) -> None:
+        if observer_substeps < 1:
+            raise ValueError("observer_substeps must be at least 1")
+        if abs(eso.ts * observer_substeps - ts_s) > 1e-12:
+            raise ValueError(
+                f"the ESO period {eso.ts} s × {observer_substeps} sub-steps is not Ts = {ts_s} s"
+            )
         self.name = name
+        self.observer_substeps = observer_substeps
+        self._observed = 0  # sub-steps observed (observe()) since the last fin step
         self.ts_s = ts_s
         self.td = td
         self.eso = eso
@@ -126,6 +138,7 @@ class EsoMpcLaw:
         self._inv_c_prev = 1.0
         self.eso_input_measured = eso_input_measured
         self._estimator_resets = 0
+        self._u_in = 0.0  # the ESO's last input (rate-equivalent), for predict-only sub-steps
 
     def _swash_ref(self, j: int) -> float:
         """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
@@ -151,6 +164,8 @@ class EsoMpcLaw:
         self._xr_valid = False
         self._u_app_prev = u0
         self.eso.reset(x1, u0 * self._inv_c_prev)
+        self._observed = 0
+        self._u_in = u0 * self._inv_c_prev
         self._u_prev = u0
         self._xp1, self._xp2, self._xp3 = x1, 0.0, 0.0
         self._sp = u0 * self._inv_c_prev
@@ -164,6 +179,60 @@ class EsoMpcLaw:
             qp_fallbacks=sv.fallbacks,
             estimator_resets=self._estimator_resets,
         )
+
+    def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        """One ESO sub-step (eq. 30 at Ts/``observer_substeps``) on a base tick between fin
+        steps, with that tick's samples; :class:`~fincontroller.control.fin.FinServo` calls
+        it. A non-finite sample is not corrected on: the sub-step is predicted only."""
+        if self._observed >= self.observer_substeps - 1:
+            return  # not a sub-step of this law (or more ticks than sub-steps): ignored
+        self._observed += 1
+        if math.isfinite(fin_angle_rad) and math.isfinite(swash_angle_rad):
+            self._observe(fin_angle_rad, swash_angle_rad)
+        else:
+            self.eso.predict(self._u_in)
+
+    def _observe(self, fin_angle_rad: float, swash_angle_rad: float) -> tuple[float, float, float]:
+        """Predict over the sub-period just ended and correct with ``fin_angle_rad``; returns
+        (cos α, 1/cos α, the applied swashplate clipped to its limits)."""
+        spec = self.mpc.spec
+        u_app = swash_angle_rad
+        if u_app > spec.u_max:
+            u_app = spec.u_max
+        elif u_app < spec.u_min:
+            u_app = spec.u_min
+        # Kinematic input transformation: the pump flow turns the fin at Q/(A_e·R·cos α), so
+        # the linear model's input is the rate-equivalent swashplate v = α_s/cos α.
+        if self.kinematic:  # _cos_of, inlined
+            c = math.cos(fin_angle_rad)
+            if not c > self._cos_floor:
+                c = self._cos_floor
+        else:
+            c = 1.0
+        inv_c = 1.0 / c
+        eso = self.eso
+        if self.eso_input_measured:
+            u_in = 0.5 * (u_app + self._u_app_prev) * inv_c
+        else:
+            u_in = self._u_prev * self._inv_c_prev
+        self._u_app_prev = u_app
+        self._inv_c_prev = inv_c
+        self._u_in = u_in
+        eso.predict(u_in)
+        eso.correct(fin_angle_rad)
+        if not (
+            math.isfinite(eso.x1)
+            and math.isfinite(eso.x2)
+            and math.isfinite(eso.x3)
+            and math.isfinite(eso.d)
+        ):
+            # restart the observer at the measurement, d̂ balancing the applied swashplate in
+            # the model's (rate-equivalent) input units, as in reset(); counted
+            eso.reset(fin_angle_rad, u_app * inv_c)
+            self._d_prev = eso.d
+            self._estimator_resets += 1
+            self.telemetry.estimator_resets = self._estimator_resets
+        return c, inv_c, u_app
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
         mpc = self.mpc
@@ -204,39 +273,14 @@ class EsoMpcLaw:
         self._preview_cmd = cmd if rate == 0.0 else math.nan
         self.td.alpha = am[1]
         self.td.omega = wm[1]
-        # 2. ESO with the applied, saturated swashplate angle (eq. 30)
-        u_app = swash_angle_rad
-        if u_app > spec.u_max:
-            u_app = spec.u_max
-        elif u_app < spec.u_min:
-            u_app = spec.u_min
-        # Kinematic input transformation: the pump flow turns the fin at Q/(A_e·R·cos α), so
-        # the linear model's input is the rate-equivalent swashplate v = α_s/cos α.
-        if self.kinematic:  # _cos_of, inlined
-            c = math.cos(fin_angle_rad)
-            if not c > self._cos_floor:
-                c = self._cos_floor
-        else:
-            c = 1.0
-        inv_c = 1.0 / c
+        # 2. ESO with the applied, saturated swashplate angle (eq. 30); sub-steps the
+        # harness did not observe since the last fin step are predicted without correction
         eso = self.eso
-        if self.eso_input_measured:
-            u_in = 0.5 * (u_app + self._u_app_prev) * inv_c
-        else:
-            u_in = self._u_prev * self._inv_c_prev
-        self._u_app_prev = u_app
-        self._inv_c_prev = inv_c
-        eso.predict(u_in)
-        eso.correct(fin_angle_rad)
+        for _ in range(self.observer_substeps - 1 - self._observed):
+            eso.predict(self._u_in)
+        self._observed = 0
+        c, inv_c, u_app = self._observe(fin_angle_rad, swash_angle_rad)
         x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
-        if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(x3) and math.isfinite(d)):
-            # restart the observer at the measurement, d̂ balancing the applied swashplate in
-            # the model's (rate-equivalent) input units, as in reset(); counted
-            eso.reset(fin_angle_rad, u_app * inv_c)
-            x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
-            self._d_prev = d
-            self._estimator_resets += 1
-            tel.estimator_resets = self._estimator_resets
         # 3. incremental state and reference (eq. 20, 26)
         ts = self.ts_s
         xp2 = self._xp2
@@ -390,6 +434,8 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         max_angle_rad=cfg.fin_limit_rad,
     )
     e = mc.eso
+    # The ESO at every base tick uses all the sensor samples (Ts/base tick of them per step).
+    substeps = round(ts / cfg.base_tick_s) if e.rate == "base_tick" else 1
     try:
         eso = NonlinearEso(
             eq17.a2,
@@ -399,7 +445,7 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
             k=e.k,
             gamma=e.gamma,
             lam=e.lam,
-            ts=ts,
+            ts=ts / substeps,
             discretisation=e.discretisation,
         )
     except ValueError as exc:
@@ -414,4 +460,5 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         command_feedforward=mc.td.command_feedforward,
         eso_input_measured=e.input == "measured",
         kinematic_compensation=cfg.model.kinematic_compensation,
+        observer_substeps=substeps,
     )

@@ -12,9 +12,21 @@ from fincontroller.control.swashplate import SwashplatePD
 
 
 class FinServo:
-    """Multi-rate fin servo: ``law`` every ``decimation`` ticks, ``pd`` every tick."""
+    """Multi-rate fin servo: ``law`` every ``decimation`` ticks, ``pd`` every tick.
 
-    __slots__ = ("_count", "decimation", "fin_step_due", "law", "pd", "swash_setpoint_rad")
+    A law with ``observer_substeps`` > 1 (the ESO at the base tick) also gets the samples of
+    the ticks in between, through its ``observe(fin_angle_rad, swash_angle_rad)``.
+    """
+
+    __slots__ = (
+        "_count",
+        "_observe",
+        "decimation",
+        "fin_step_due",
+        "law",
+        "pd",
+        "swash_setpoint_rad",
+    )
 
     def __init__(self, law: FinAngleLaw, pd: SwashplatePD) -> None:
         ratio = law.ts_s / pd.gains.ts_s
@@ -24,6 +36,13 @@ class FinServo:
                 f"fin-loop period {law.ts_s} s must be a whole multiple of the base tick "
                 f"{pd.gains.ts_s} s"
             )
+        substeps = getattr(law, "observer_substeps", 1)
+        if substeps not in (1, decimation):
+            raise ValueError(
+                f"the law observes {substeps} times per fin step, the servo ticks {decimation}"
+            )
+        # a law whose observer runs at the base tick gets every tick's samples (observe())
+        self._observe = law.observe if substeps > 1 else None
         self.law = law
         self.pd = pd
         self.decimation = decimation
@@ -51,6 +70,8 @@ class FinServo:
         """One base tick; returns the servo-valve current [A]."""
         if self._count == 0:
             self.swash_setpoint_rad = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)
+        elif self._observe is not None:
+            self._observe(fin_angle_rad, swash_angle_rad)
         self._count += 1
         if self._count >= self.decimation:
             self._count = 0

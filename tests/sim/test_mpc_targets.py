@@ -20,15 +20,13 @@ from hil.targets import VARIANTS
 NOISE = 0.02
 # Measured with the committed defaults (seed 0, 0.02° noise); see docs/tuning.md.
 KNOWN_MISSES = {
-    ("step-0-40", "inertia-1200"): "steady-state error 0.085° > 0.05° (stick-slip hunting)",
-    ("park", "leakage-x2"): "overshoot 0.66 % > 0.5 %",
+    ("step-0-40", "nominal"): "steady-state error 0.055° > 0.05° (stick-slip hunting)",
+    ("park", "leakage-x2"): "overshoot 0.81 % > 0.5 %",
 }
-# Without sensor noise (no dither): the fin first sticks 0.10–0.36° short and every corrective
+# Without sensor noise (no dither): the fin first sticks 0.16° short and every corrective
 # break-away slips past the target by about the elastic slip (docs/tuning.md, "Stiction").
 KNOWN_MISSES_NO_NOISE = {
-    ("step-0-40", "nominal"): "steady-state error 0.073° > 0.05° (stick-slip hunting)",
-    ("step-0-40", "bulk-1.0GPa"): "steady-state error 0.131° > 0.05° (stick-slip hunting)",
-    ("step-0-40", "inertia-800"): "steady-state error 0.187° > 0.05° (stick-slip hunting)",
+    ("step-0-40", "nominal"): "steady-state error 0.094° > 0.05° (stick-slip hunting)",
 }
 
 

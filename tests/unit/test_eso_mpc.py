@@ -12,6 +12,7 @@ from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
 from fincontroller.control.model import eq17_coefficients
 from fincontroller.control.registry import available_controllers, build_fin_servo
 from fincontroller.controller_config import load_controller_config
+from fincontroller.settings import ConfigError
 
 
 @pytest.fixture(scope="module")
@@ -27,20 +28,28 @@ def test_registry_offers_and_builds_mpc(cfg):
 
 
 def nominal_loop(law, cfg, command_deg, seconds, d_of_t=lambda t: 0.0, x0=0.0):
+    """The law on its own nominal model (integrated at 0.1 ms), given the samples of every
+    base tick (``observe``) between its fin steps when its observer runs at the tick."""
     e = eq17_coefficients(physical_params(cfg))
     x = np.array([math.radians(x0), 0.0, 0.0])
     sw = 0.0
     law.reset(x[0], 0.0)
     fin, sps = [], []
+    ticks = law.observer_substeps
+    per_tick = round(law.ts_s / ticks / 1e-4)
     for k in range(round(seconds / law.ts_s)):
         t = k * law.ts_s
         sp = law.step(math.radians(command_deg(t)), x[0], sw)
         sps.append(sp)
-        for i in range(50):
-            sw += (sp - sw) * 1e-4 / 0.010  # swashplate loop ≈ first-order lag, 10 ms
-            # rocker kinematics y = R·sin α: the same flow turns the fin 1/cos α faster
-            dx3 = -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0]) + d_of_t(t + i * 1e-4)
-            x = x + 1e-4 * np.array([x[1], x[2], dx3])
+        for j in range(ticks):
+            if j:
+                law.observe(x[0], sw)
+            for i in range(per_tick):
+                ti = t + (j * per_tick + i) * 1e-4
+                sw += (sp - sw) * 1e-4 / 0.010  # swashplate loop ≈ first-order lag, 10 ms
+                # rocker kinematics y = R·sin α: the same flow turns the fin 1/cos α faster
+                dx3 = -e.a3 * x[2] - e.a2 * x[1] + e.b * sw / math.cos(x[0]) + d_of_t(ti)
+                x = x + 1e-4 * np.array([x[1], x[2], dx3])
         fin.append(x[0])
     return np.degrees(fin), np.array(sps)
 
@@ -89,13 +98,50 @@ def test_a_diverged_observer_is_reset_and_counted(cfg):
     assert law.telemetry.estimator_resets == 1
 
 
-def test_rejects_a_constant_load_disturbance(cfg):
+@pytest.mark.parametrize("rate", ["base_tick", "fin_loop"])
+def test_rejects_a_constant_load_disturbance(rate):
+    cfg = load_controller_config(overrides=[f"mpc.eso.rate={rate}"])
     law = build_eso_mpc(cfg)
     fin, _ = nominal_loop(
         law, cfg, lambda t: 10.0, 2.0, d_of_t=lambda t: 200.0 if t > 0.5 else 0.0, x0=10.0
     )
     assert abs(fin[-1] - 10.0) < 0.02
     assert law.telemetry.disturbance_estimate == pytest.approx(200.0, rel=0.05)
+
+
+def test_observer_rate_from_config():
+    """``mpc.eso.rate``: the ESO every base tick (Ts/tick sub-steps of eq. 30) or every Ts."""
+    tick = build_eso_mpc(load_controller_config(overrides=["mpc.eso.rate=base_tick"]))
+    assert tick.observer_substeps == 5 and tick.eso.ts == pytest.approx(0.001)
+    slow = build_eso_mpc(load_controller_config(overrides=["mpc.eso.rate=fin_loop"]))
+    assert slow.observer_substeps == 1 and slow.eso.ts == pytest.approx(0.005)
+    with pytest.raises(ConfigError, match=r"mpc\.eso\.rate"):
+        load_controller_config(overrides=["mpc.eso.rate=often"])
+
+
+def _observer_after(law, observations):
+    law.reset(0.1, 0.05)
+    law.step(0.2, 0.1, 0.05)
+    for fin, sw in observations:
+        law.observe(fin, sw)
+    law.step(0.2, 0.1004, 0.06)
+    e = law.eso
+    return (e.x1, e.x2, e.x3, e.d)
+
+
+def test_unobserved_ticks_are_predicted_not_corrected():
+    """A fin step after fewer ``observe`` calls than sub-steps (a harness that steps only, or
+    non-finite samples) predicts the missing sub-steps with the last input, without
+    correction; calls beyond the sub-steps are ignored; real samples are corrected on."""
+    cfg = load_controller_config(overrides=["mpc.eso.rate=base_tick"])
+    law = build_eso_mpc(cfg)
+    step_only = _observer_after(law, [])
+    assert _observer_after(law, [(math.nan, 0.05)] * 4) == step_only
+    assert _observer_after(law, [(0.1001, math.inf), (math.nan, 0.05)] * 2) == step_only
+    samples = [(0.1 + 1e-4 * i, 0.05 + 0.002 * i) for i in range(1, 5)]
+    observed = _observer_after(law, samples)
+    assert observed != step_only
+    assert _observer_after(law, samples + [(0.3, 0.2)] * 3) == observed
 
 
 def test_non_finite_inputs_never_raise_and_hold(cfg):

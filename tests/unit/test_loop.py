@@ -6,6 +6,7 @@ of that very tick is neutral; reset works only once the cause is gone.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator
 
@@ -837,3 +838,24 @@ def test_bench_step_refuses_a_bad_step_count(
         main(["bench", "step", "--steps", steps])
     assert exc.value.code == 2
     assert "--steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rate", ["base_tick", "fin_loop"])
+def test_bench_step_replays_every_tick_and_checks_every_qp(
+    rate: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The step benchmark's plumbing on the nominal recording (figures are not judged here):
+    with the ESO at the base tick the ticks between fin steps go through ``observe`` and are
+    timed alone; every QP is checked against the reference, and the two passes agree."""
+    from fincontroller.cli import main
+
+    args = ["bench", "step", "--steps", "60", "--source", "nominal", "--backend", "daqp"]
+    assert main([*args, "--set", f"mpc.eso.rate={rate}", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] == 60 and out["qp_fallbacks"] == 0
+    assert out["max_abs_diff_vs_reference"] <= 1e-6
+    assert out["setpoint_diff_timed_vs_checked"] == 0.0
+    if rate == "base_tick":
+        assert out["observe_us"]["p50"] > 0.0
+    else:
+        assert out["observe_us"] is None

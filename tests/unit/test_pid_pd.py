@@ -106,6 +106,40 @@ def test_fin_servo_runs_law_every_fifth_tick():
     assert len(calls) == 4
 
 
+def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
+    """A law whose observer runs at the base tick (``observer_substeps``) gets each tick's
+    samples between its fin steps through ``observe``, in order; a PID gets none."""
+    cfg = load_controller_config()
+    inner = build_fin_servo("pid1", cfg)
+    events = []
+
+    class ObservingLaw:
+        name, ts_s, telemetry = "obs", inner.law.ts_s, inner.law.telemetry
+        observer_substeps = 5
+
+        def reset(self, fin, swash):
+            pass
+
+        def step(self, cmd, fin, swash):
+            events.append(("step", fin))
+            return 0.0
+
+        def observe(self, fin, swash):
+            events.append(("observe", fin))
+
+    servo = FinServo(ObservingLaw(), inner.pd)
+    servo.reset(0.0, 0.0)
+    for k in range(10):
+        servo.tick(0.1, float(k), 0.0)
+    assert events == [("step", 0.0)] + [("observe", float(k)) for k in range(1, 5)] + [
+        ("step", 5.0)
+    ] + [("observe", float(k)) for k in range(6, 10)]
+
+    ObservingLaw.observer_substeps = 3  # observes 3 times per fin step, the servo ticks 5
+    with pytest.raises(ValueError, match="observes 3 times"):
+        FinServo(ObservingLaw(), inner.pd)
+
+
 def test_fin_servo_refuses_non_integer_rate_ratio():
     cfg = load_controller_config(overrides=["fin_loop_period_s=0.0025", "base_tick_s=0.001"])
     with pytest.raises(ValueError, match="whole multiple"):

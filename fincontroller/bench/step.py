@@ -8,12 +8,11 @@ the thread's CPU time, ``fin_step_cpu_us``, which a descheduled thread does not 
 a shared machine the difference is the scheduler, not the code). With the ESO at the base tick
 (``mpc.eso.rate: base_tick``) the ticks between fin steps are replayed through ``law.observe``,
 each call timed alone (``observe_us``: the per-tick work outside the fin step). The checked
-pass replays the
-same steps with the backend's solver call timed (``qp_solve_us``) and every step's QP kept:
-each is solved again by an independent exact solver (quadprog, cold) in the paper's unreduced
-form (2N variables, eq. 24), and the largest difference of η is reported; so is the largest
-difference between the two passes' set-points (0 when the backend is deterministic), which
-ties the checked answers to the timed steps.
+pass replays the same steps with the backend's solver call timed (``qp_solve_us``) and every
+step's QP kept: each is solved again by an independent exact solver (quadprog, cold) in the
+paper's unreduced form (2N variables, eq. 24), and the largest difference of η is reported; so
+is the largest difference between the two passes' set-points (0 when the backend is
+deterministic), which ties the checked answers to the timed steps.
 """
 
 from __future__ import annotations

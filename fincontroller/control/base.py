@@ -1,8 +1,9 @@
 """Interfaces between the control core and the harnesses that run it.
 
-A fin-angle law (C1 of the paper's Fig. 3: PID, or TD → ESO → MPC) runs every fin-loop
-period Ts and returns the swashplate set-point α_sr. The swashplate PD (C2, eq. 39) runs
-at the base tick and turns α_sr into the servo-valve current. :class:`FinServo` in
+A fin-angle law (C1 of the paper's Fig. 3: PID, or TD → ESO → MPC) runs every fin-loop period
+Ts and returns the swashplate set-point α_sr; a law whose observer runs at the base tick
+(:class:`ObservingLaw`) also takes the samples of the ticks in between. The swashplate PD (C2,
+eq. 39) runs at the base tick and turns α_sr into the servo-valve current. :class:`FinServo` in
 ``fin.py`` composes the two; the simulator, the HIL node and the daemon only ever call
 ``FinServo.tick``.
 """
@@ -49,4 +50,17 @@ class FinAngleLaw(Protocol):
         ``swash_angle_rad`` is the swashplate angle actually applied (measured), which the
         ESO of eq. 30 needs; a PID may ignore it.
         """
+        ...
+
+
+@runtime_checkable
+class ObservingLaw(FinAngleLaw, Protocol):
+    """A fin-angle law whose estimator runs ``observer_substeps`` times per Ts (at the base
+    tick): :class:`~fincontroller.control.fin.FinServo` gives it each tick's samples between
+    its fin steps through :meth:`observe`, and :meth:`step` does the last sub-step."""
+
+    observer_substeps: int
+
+    def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        """One estimator sub-step with this tick's measured fin and swashplate angles."""
         ...

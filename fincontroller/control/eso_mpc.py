@@ -19,7 +19,8 @@ Per fin-loop step k:
    For the zero-order-hold model the invariant also contains (Ts/2)·Δx2, so x̄ carries a
    small uncontrollable component that the prediction turns into a drift proportional to
    the present acceleration. Building x̄ and x̄_r exactly on that invariant was tried and met
-   fewer targets (95 against 98 of 105 cases: 7 plant variants × 5 scenarios × 3 seeds),
+   fewer targets (95 against 98 of 105 cases: 7 plant variants × 5 scenarios × 3 seeds,
+   measured with the ESO at Ts),
    so the Euler-consistent construction is kept — see docs/tuning.md;
 4. QP (eq. 25, 37, 38) → η*; applied move w = ū*_0 + Φ(v̄*_0 − d̂) (eq. 27, 29, 36), clipped
    to the swashplate limits (a no-op unless the fallback was taken); u*(k) = u*(k−1) + w
@@ -164,7 +165,9 @@ class EsoMpcLaw:
         self._xr_valid = False
         self._u_app_prev = u0
         self.eso.reset(x1, u0 * self._inv_c_prev)
-        self._observed = 0
+        # the reset state stands for the tick before the first fin step: that step predicts
+        # its own sub-step only, as with the ESO at Ts
+        self._observed = self.observer_substeps - 1
         self._u_in = u0 * self._inv_c_prev
         self._u_prev = u0
         self._xp1, self._xp2, self._xp3 = x1, 0.0, 0.0
@@ -180,10 +183,24 @@ class EsoMpcLaw:
             estimator_resets=self._estimator_resets,
         )
 
+    def _predict_unobserved(self, count: int) -> None:
+        """Predict ``count`` sub-steps without correction (ticks nobody observed), with the
+        last input; the sub-step count restarts for the next fin-loop period."""
+        eso, u_in = self.eso, self._u_in
+        for _ in range(count):
+            eso.predict(u_in)
+        self._observed = 0
+
     def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
         """One ESO sub-step (eq. 30 at Ts/``observer_substeps``) on a base tick between fin
         steps, with that tick's samples; :class:`~fincontroller.control.fin.FinServo` calls
-        it. A non-finite sample is not corrected on: the sub-step is predicted only."""
+        it. A non-finite sample is not corrected on: the sub-step is predicted only.
+
+        Predict-only sub-steps are for occasional missing samples. A harness that never
+        observes (calls :meth:`step` alone) gets one correction per Ts with the sub-step's
+        gains: a poorly damped observer (error poles −2.5 ± 72.8j rad/s at the defaults,
+        against −28.4 ± 80.3j with every tick observed); use ``mpc.eso.rate: fin_loop`` there.
+        """
         if self._observed >= self.observer_substeps - 1:
             return  # not a sub-step of this law (or more ticks than sub-steps): ignored
         self._observed += 1
@@ -244,7 +261,9 @@ class EsoMpcLaw:
             and math.isfinite(fin_angle_rad)
             and math.isfinite(swash_angle_rad)
         ):
-            # Nothing trustworthy to act on: hold the set-point, count it as a failure.
+            # Nothing trustworthy to act on: hold the set-point, count it as a failure. The
+            # observer's clock still runs: the period's sub-steps are predicted only.
+            self._predict_unobserved(self.observer_substeps - self._observed)
             sv.fallbacks += 1
             sv.failures_in_row += 1
             tel.qp_fallbacks = sv.fallbacks
@@ -276,9 +295,7 @@ class EsoMpcLaw:
         # 2. ESO with the applied, saturated swashplate angle (eq. 30); sub-steps the
         # harness did not observe since the last fin step are predicted without correction
         eso = self.eso
-        for _ in range(self.observer_substeps - 1 - self._observed):
-            eso.predict(self._u_in)
-        self._observed = 0
+        self._predict_unobserved(self.observer_substeps - 1 - self._observed)
         c, inv_c, u_app = self._observe(fin_angle_rad, swash_angle_rad)
         x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
         # 3. incremental state and reference (eq. 20, 26)
@@ -357,6 +374,8 @@ class EsoMpcLaw:
         elif u < spec.u_min:
             u = spec.u_min
         self._u_prev = u
+        if not self.eso_input_measured:
+            self._u_in = u * inv_c  # the set-point the plant is given until the next step
         tel.planned_reference_rad = am[0]
         tel.planned_rate_rad_s = wm[0]
         tel.swash_setpoint_rad = u

@@ -2,7 +2,9 @@
 
 This is the one object that the offline simulator, the HIL node and the daemon all run:
 each base tick they call :meth:`FinServo.tick` with the newest samples and write the valve
-current it returns. No harness-specific branches live here.
+current it returns. A law whose observer runs at the base tick
+(:class:`~fincontroller.control.base.ObservingLaw`, the MPC with ``mpc.eso.rate: base_tick``)
+gets the samples of the ticks between its fin steps too. No harness-specific branches live here.
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from fincontroller.control.base import FinAngleLaw
+from fincontroller.control.eso import NonlinearEso
 from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
 from fincontroller.control.model import eq17_coefficients
 from fincontroller.control.registry import available_controllers, build_fin_servo
@@ -142,6 +143,55 @@ def test_unobserved_ticks_are_predicted_not_corrected():
     observed = _observer_after(law, samples)
     assert observed != step_only
     assert _observer_after(law, samples + [(0.3, 0.2)] * 3) == observed
+
+
+def test_observer_at_the_tick_is_eq30_at_one_millisecond_on_every_sample():
+    """Driven as FinServo drives it (step on every 5th tick, observe in between), the law's
+    ESO equals a stand-alone ESO at 1 ms fed each tick: predict with the trapezoid of the last
+    two clipped swashplate samples over cos α, then correct with the tick's fin angle. Non-finite
+    samples (also on a fin-step tick) are predicted only, with the last input; a reset in the
+    middle of a period restarts the sub-step count."""
+    cfg = load_controller_config(overrides=["mpc.eso.rate=base_tick"])
+    law = build_eso_mpc(cfg)
+    ref = NonlinearEso(law.eso.a2, law.eso.a3, law.eso.b, theta=cfg.mpc.eso.theta,
+                       k=cfg.mpc.eso.k, gamma=cfg.mpc.eso.gamma, lam=cfg.mpc.eso.lam,
+                       ts=0.001, discretisation=cfg.mpc.eso.discretisation)  # fmt: skip
+    umax = cfg.swash_limit_rad
+    rng = np.random.default_rng(3)
+    fin = 0.2 + np.cumsum(rng.normal(scale=2e-4, size=60))
+    sw = np.clip(0.1 + np.cumsum(rng.normal(scale=0.01, size=60)), -umax, umax)
+    sw[7] = 0.9  # beyond the swashplate limit: clipped before it enters the model
+    # fin steps fall on k = 1, 6, 11, 16, 21, then (after the reset at 23) 24, 29, 34, …
+    fin[11], fin[17], sw[31], sw[34] = math.nan, math.nan, math.inf, math.nan
+
+    def start(k):
+        law.reset(fin[k], sw[k])
+        c = math.cos(fin[k])
+        ref.reset(fin[k], sw[k] / c)
+        return sw[k], sw[k] / c
+
+    prev, last_in = start(0)
+    phase = 0
+    for k in range(1, 60):
+        if k == 23:  # reset mid-period; the servo's next tick is a fin step
+            prev, last_in = start(k)
+            phase = 0
+            continue
+        if phase == 0:
+            law.step(0.25, fin[k], sw[k])
+        else:
+            law.observe(fin[k], sw[k])
+        phase = (phase + 1) % 5
+        if math.isfinite(fin[k]) and math.isfinite(sw[k]):
+            u = min(max(sw[k], -umax), umax)
+            last_in = 0.5 * (u + prev) / math.cos(fin[k])
+            prev = u
+            ref.predict(last_in)
+            ref.correct(fin[k])
+        else:
+            ref.predict(last_in)
+        e = law.eso
+        assert (e.x1, e.x2, e.x3, e.d) == pytest.approx((ref.x1, ref.x2, ref.x3, ref.d), rel=1e-12)
 
 
 def test_non_finite_inputs_never_raise_and_hold(cfg):

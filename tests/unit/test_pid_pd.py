@@ -108,7 +108,7 @@ def test_fin_servo_runs_law_every_fifth_tick():
 
 def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
     """A law whose observer runs at the base tick (``observer_substeps``) gets each tick's
-    samples between its fin steps through ``observe``, in order; a PID gets none."""
+    samples between its fin steps through ``observe``, in order."""
     cfg = load_controller_config()
     inner = build_fin_servo("pid1", cfg)
     events = []

@@ -33,7 +33,9 @@ def closed_loop(backend: str, steps: int = 160):
             assert ref.solve(*law.mpc.eta_problem())
             diffs.append(np.max(np.abs(law.mpc.eta_of(sv.eta) - ref.x)))
             solved += 1
-        for _ in range(50):
+        for j in range(50):
+            if j and j % 10 == 0:  # the base ticks between fin steps, as FinServo gives them
+                law.observe(x[0], sw)
             sw += (sp - sw) * 1e-4 / 0.010  # swashplate loop ≈ first-order lag, 10 ms
             x = x + 1e-4 * np.array([x[1], x[2], -e.a3 * x[2] - e.a2 * x[1] + e.b * sw])
     return np.array(diffs), solved

@@ -536,7 +536,9 @@ class ControlLoop:
                     if it > self._qp_iter_max:
                         self._qp_iter_max = it
                 else:
-                    valve = servo.tick(cmd, fin, swash)
+                    # between fin steps a law's observer (ObservingLaw) takes only news: a tick
+                    # without a new fin sample is predicted, not corrected on the held value
+                    valve = servo.tick(cmd, fin if x.fin_new else math.nan, swash)
             except Exception as exc:  # a raising law is a non-finite output: trip, neutral
                 valve = math.nan
                 self.servo_errors += 1

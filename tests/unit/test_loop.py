@@ -424,6 +424,46 @@ def stub_rig() -> tuple[Rig, StubLaw]:
     return r, law
 
 
+def test_an_observer_between_fin_steps_gets_only_new_fin_samples() -> None:
+    """On the ticks between fin steps an observing law (the MPC's ESO at the base tick) is
+    given the fin angle only when a new fin frame arrived in that tick; otherwise NaN (its
+    sub-step is predicted, not corrected on the held value). The fin step itself always
+    gets the latest value, and the swashplate sample is passed on every tick."""
+
+    class ObservingStub(StubLaw):
+        observer_substeps = 5
+
+        def __init__(self, ts_s: float) -> None:
+            super().__init__(ts_s)
+            self.seen: list[tuple[str, float]] = []
+
+        def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+            self.seen.append(("step", fin_angle_rad))
+            return super().step(command_rad, fin_angle_rad, swash_angle_rad)
+
+        def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+            assert math.isfinite(swash_angle_rad)
+            self.seen.append(("observe", fin_angle_rad))
+
+    base = Rig()
+    ccfg = controller_config(base.cfg)
+    base.close()
+    law = ObservingStub(ccfg.fin_loop_period_s)
+    r = Rig(servo=FinServo(law, swash_pd_from_config(ccfg)))
+    active_rig(r)
+    r.until(lambda: r.servo.fin_step_due, 10)
+    r.tick()  # the fin step; the next tick is one in between
+    r.script.send_fin = False
+    r.tick()
+    r.script.send_fin = True
+    r.tick()
+    (k1, f1), (k2, f2), (k3, f3) = law.seen[-3:]
+    assert (k1, k2, k3) == ("step", "observe", "observe")
+    assert math.isfinite(f1) and math.isnan(f2) and math.isfinite(f3)
+    assert r.mode is Mode.LOCAL and r.status()["faults"] == []  # one missing frame is no fault
+    r.close()
+
+
 def test_solver_failure_streak() -> None:
     r, law = stub_rig()
     active_rig(r)

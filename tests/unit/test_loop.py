@@ -415,11 +415,12 @@ class StubLaw:
         return self.output
 
 
-def stub_rig() -> tuple[Rig, StubLaw]:
+def stub_rig(law_cls: type[StubLaw] = StubLaw) -> tuple[Rig, StubLaw]:
+    """A loop rig whose fin servo runs a ``law_cls`` law (and the configured swashplate PD)."""
     base = Rig()
     ccfg = controller_config(base.cfg)
     base.close()
-    law = StubLaw(ccfg.fin_loop_period_s)
+    law = law_cls(ccfg.fin_loop_period_s)
     r = Rig(servo=FinServo(law, swash_pd_from_config(ccfg)))
     return r, law
 
@@ -445,11 +446,8 @@ def test_an_observer_between_fin_steps_gets_only_new_fin_samples() -> None:
             assert math.isfinite(swash_angle_rad)
             self.seen.append(("observe", fin_angle_rad))
 
-    base = Rig()
-    ccfg = controller_config(base.cfg)
-    base.close()
-    law = ObservingStub(ccfg.fin_loop_period_s)
-    r = Rig(servo=FinServo(law, swash_pd_from_config(ccfg)))
+    r, law = stub_rig(ObservingStub)
+    assert isinstance(law, ObservingStub)
     active_rig(r)
     r.until(lambda: r.servo.fin_step_due, 10)
     r.tick()  # the fin step; the next tick is one in between
@@ -520,11 +518,7 @@ class RaisingLaw(StubLaw):
 
 
 def test_law_exception_trips_in_the_same_tick_and_the_loop_keeps_running() -> None:
-    base = Rig()
-    ccfg = controller_config(base.cfg)
-    base.close()
-    law = RaisingLaw(ccfg.fin_loop_period_s)
-    r = Rig(servo=FinServo(law, swash_pd_from_config(ccfg)))
+    r, law = stub_rig(RaisingLaw)
     active_rig(r)
     law.failures = 1
     trip_and_check(r, "non_finite", 10)

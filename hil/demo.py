@@ -117,20 +117,27 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _run_with_reset(rig: HilRig, name: str, attempts: int = 2) -> Path:
-    """Run one scenario; after a trip (on this VM: a host stall long enough for a sensor
-    timeout, docs/hil.md) say so, reset from the operator side and run it once more."""
+    """Run one scenario; after a trip during it (on this VM: a host stall of the rig or the
+    daemon, docs/hil.md) or a failed run, say so, reset from the operator side and run it
+    once more. The last attempt's trace is kept whatever it shows."""
     for attempt in range(attempts):
         st = rig.status()
         if st["mode"] == "FAULT":
             print(f"  the controller is in FAULT ({', '.join(st['faults'])}): finctl reset")
             rig.wait_for(lambda s: rig.finctl("reset")[0] == 0 or s["mode"] != "FAULT", 5.0)
+        last = attempt == attempts - 1
         try:
-            return rig.run_ccu(name, show_progress=True)
+            trace = rig.run_ccu(name, show_progress=True)
         except RuntimeError as exc:
-            if attempt == attempts - 1:
+            if last:
                 raise
             st = rig.status()
             print(f"\n  run failed ({exc}); faults {st['faults']}; repeating", flush=True)
+            continue
+        st = rig.status()
+        if st["mode"] != "FAULT" or last:
+            return trace
+        print(f"\n  tripped during the run ({', '.join(st['faults'])}); repeating", flush=True)
     raise AssertionError("unreachable")
 
 

@@ -1,0 +1,67 @@
+"""``fin-hil demo``'s one repeat of a scenario after a trip or a failed run (fake rig)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.demo import _run_with_reset
+
+
+class FakeRig:
+    """Scripted outcomes of ``run_ccu``: a mode left behind, or an exception."""
+
+    def __init__(self, outcomes: list[str | Exception]) -> None:
+        self.outcomes = outcomes
+        self.mode = "STANDBY"
+        self.runs = 0
+        self.resets = 0
+
+    def status(self) -> dict:
+        return {"mode": self.mode, "faults": ["over_travel"] if self.mode == "FAULT" else []}
+
+    def finctl(self, *args: str) -> tuple[int, str]:
+        assert args == ("reset",)
+        self.resets += 1
+        self.mode = "STANDBY"
+        return 0, ""
+
+    def wait_for(self, pred, timeout: float) -> dict:
+        assert pred(self.status())
+        return self.status()
+
+    def run_ccu(self, name: str, show_progress: bool = False) -> Path:
+        self.runs += 1
+        out = self.outcomes.pop(0)
+        if isinstance(out, Exception):
+            raise out
+        self.mode = out
+        return Path(f"{name}-{self.runs}.npz")
+
+
+def test_a_clean_run_is_not_repeated():
+    rig = FakeRig(["ZERO_SPEED"])
+    assert _run_with_reset(rig, "zero-speed") == Path("zero-speed-1.npz")
+    assert rig.runs == 1 and rig.resets == 0
+
+
+def test_a_trip_during_the_run_is_reset_and_repeated_once(capsys):
+    rig = FakeRig(["FAULT", "ZERO_SPEED"])
+    assert _run_with_reset(rig, "zero-speed") == Path("zero-speed-2.npz")
+    assert rig.runs == 2 and rig.resets == 1
+    assert "tripped during the run (over_travel); repeating" in capsys.readouterr().out
+
+
+def test_the_last_attempt_is_kept_even_if_it_tripped():
+    rig = FakeRig(["FAULT", "FAULT"])
+    assert _run_with_reset(rig, "zero-speed") == Path("zero-speed-2.npz")
+    assert rig.runs == 2 and rig.mode == "FAULT"  # left for the summary to show
+
+
+def test_a_failed_run_is_repeated_and_a_second_failure_raised():
+    rig = FakeRig([RuntimeError("no CCU"), "ZERO_SPEED"])
+    assert _run_with_reset(rig, "park") == Path("park-2.npz")
+    rig = FakeRig([RuntimeError("no CCU"), RuntimeError("still none")])
+    with pytest.raises(RuntimeError, match="still none"):
+        _run_with_reset(rig, "park")

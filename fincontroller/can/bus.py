@@ -132,15 +132,16 @@ class TtyWriter:
     the frame is given up (``SerialTimeoutException``, as pyserial raises).
     """
 
-    __slots__ = ("fd", "timeout_s")
+    __slots__ = ("_error", "_timeout_error", "fd", "timeout_s")
 
     def __init__(self, fd: int, timeout_s: float) -> None:
-        self.fd = fd
-        self.timeout_s = timeout_s
-
-    def __call__(self, data: bytes | bytearray) -> int:
         import serial  # pyserial, present with the serial interface
 
+        self.fd = fd
+        self.timeout_s = timeout_s
+        self._error, self._timeout_error = serial.SerialException, serial.SerialTimeoutException
+
+    def __call__(self, data: bytes | bytearray) -> int:
         view = memoryview(data)
         deadline = -1.0
         while view:
@@ -150,12 +151,12 @@ class TtyWriter:
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError as exc:
-                raise serial.SerialException(f"write failed: {exc}") from exc
+                raise self._error(f"write failed: {exc}") from exc
             now = time.monotonic()
             if deadline < 0.0:
                 deadline = now + self.timeout_s
             if now >= deadline:
-                raise serial.SerialTimeoutException("Write timeout")
+                raise self._timeout_error("Write timeout")
             select.select((), (self.fd,), (), deadline - now)
         return len(data)
 

@@ -146,8 +146,10 @@ class TtyWriter:
         deadline = -1.0
         while view:
             try:
-                view = view[os.write(self.fd, view) :]
-                continue
+                written = os.write(self.fd, view)
+                if written:
+                    view = view[written:]
+                    continue  # a write that made progress never waits
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError as exc:

@@ -136,6 +136,7 @@ class EsoMpcLaw:
         self.command_feedforward = command_feedforward
         self.kinematic = kinematic_compensation
         self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
+        self._c_prev = 1.0
         self._inv_c_prev = 1.0
         self.eso_input_measured = eso_input_measured
         self._estimator_resets = 0
@@ -209,9 +210,10 @@ class EsoMpcLaw:
         else:
             self.eso.predict(self._u_in)
 
-    def _observe(self, fin_angle_rad: float, swash_angle_rad: float) -> tuple[float, float, float]:
-        """Predict over the sub-period just ended and correct with ``fin_angle_rad``; returns
-        (cos α, 1/cos α, the applied swashplate clipped to its limits)."""
+    def _observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        """Predict over the sub-period just ended and correct with ``fin_angle_rad``; leaves
+        cos α, 1/cos α and the applied swashplate (clipped to its limits) in ``_c_prev``,
+        ``_inv_c_prev`` and ``_u_app_prev`` for :meth:`step`."""
         spec = self.mpc.spec
         u_app = swash_angle_rad
         if u_app > spec.u_max:
@@ -233,6 +235,7 @@ class EsoMpcLaw:
         else:
             u_in = self._u_prev * self._inv_c_prev
         self._u_app_prev = u_app
+        self._c_prev = c
         self._inv_c_prev = inv_c
         self._u_in = u_in
         eso.predict(u_in)
@@ -249,7 +252,6 @@ class EsoMpcLaw:
             self._d_prev = eso.d
             self._estimator_resets += 1
             self.telemetry.estimator_resets = self._estimator_resets
-        return c, inv_c, u_app
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
         mpc = self.mpc
@@ -296,7 +298,8 @@ class EsoMpcLaw:
         # harness did not observe since the last fin step are predicted without correction
         eso = self.eso
         self._predict_unobserved(self.observer_substeps - 1 - self._observed)
-        c, inv_c, u_app = self._observe(fin_angle_rad, swash_angle_rad)
+        self._observe(fin_angle_rad, swash_angle_rad)
+        c, inv_c, u_app = self._c_prev, self._inv_c_prev, self._u_app_prev
         x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
         # 3. incremental state and reference (eq. 20, 26)
         ts = self.ts_s

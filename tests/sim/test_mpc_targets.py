@@ -27,6 +27,7 @@ KNOWN_MISSES = {
 # break-away slips past the target by about the elastic slip (docs/tuning.md, "Stiction").
 KNOWN_MISSES_NO_NOISE = {
     ("step-0-40", "nominal"): "steady-state error 0.094° > 0.05° (stick-slip hunting)",
+    ("park", "leakage-x2"): "overshoot 0.80 % > 0.5 %",
 }
 
 
@@ -87,6 +88,14 @@ def test_zero_speed_flapping(variant):
 @pytest.mark.parametrize("variant", cases("park"))
 def test_park(variant):
     m = run("park", variant)
+    assert m["steady_state_error_deg"] <= 0.1
+    assert m["overshoot_pct"] <= 0.5
+
+
+@pytest.mark.parametrize("variant", cases("park", KNOWN_MISSES_NO_NOISE))
+def test_park_without_noise(variant):
+    """As ``fin-hil sim park --controller mpc`` runs it (no sensor noise)."""
+    m = run("park", variant, noise=None)
     assert m["steady_state_error_deg"] <= 0.1
     assert m["overshoot_pct"] <= 0.5
 

@@ -61,6 +61,18 @@ class ObservingLaw(FinAngleLaw, Protocol):
 
     observer_substeps: int
 
-    def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
-        """One estimator sub-step with this tick's measured fin and swashplate angles."""
+    def step(
+        self,
+        command_rad: float,
+        fin_angle_rad: float,
+        swash_angle_rad: float,
+        fin_fresh: bool = True,
+    ) -> float:
+        """As :meth:`FinAngleLaw.step`; ``fin_fresh`` False: the fin sample is the held value
+        of an earlier tick (no new frame), which the estimator must not correct on."""
+        ...
+
+    def observe(self, fin_angle_rad: float, swash_angle_rad: float, fin_fresh: bool = True) -> None:
+        """One estimator sub-step with this tick's measured fin and swashplate angles
+        (``fin_fresh`` as in :meth:`step`)."""
         ...

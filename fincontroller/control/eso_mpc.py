@@ -192,10 +192,12 @@ class EsoMpcLaw:
             eso.predict(u_in)
         self._observed = 0
 
-    def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+    def observe(self, fin_angle_rad: float, swash_angle_rad: float, fin_fresh: bool = True) -> None:
         """One ESO sub-step (eq. 30 at Ts/``observer_substeps``) on a base tick between fin
         steps, with that tick's samples; :class:`~fincontroller.control.fin.FinServo` calls
-        it. A non-finite sample is not corrected on: the sub-step is predicted only.
+        it. A non-finite sample is not corrected on: the sub-step is predicted only, with the
+        last input. A held fin sample (``fin_fresh`` False: no new fin frame this tick) is not
+        corrected on either, but the tick's swashplate sample still updates the input.
 
         Predict-only sub-steps are for occasional missing samples. A harness that never
         observes (calls :meth:`step` alone) gets one correction per Ts with the sub-step's
@@ -206,14 +208,14 @@ class EsoMpcLaw:
             return  # not a sub-step of this law (or more ticks than sub-steps): ignored
         self._observed += 1
         if math.isfinite(fin_angle_rad) and math.isfinite(swash_angle_rad):
-            self._observe(fin_angle_rad, swash_angle_rad)
+            self._observe(fin_angle_rad, swash_angle_rad, fin_fresh)
         else:
             self.eso.predict(self._u_in)
 
-    def _observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
-        """Predict over the sub-period just ended and correct with ``fin_angle_rad``; leaves
-        cos α, 1/cos α and the applied swashplate (clipped to its limits) in ``_c_prev``,
-        ``_inv_c_prev`` and ``_u_app_prev`` for :meth:`step`."""
+    def _observe(self, fin_angle_rad: float, swash_angle_rad: float, correct: bool) -> None:
+        """Predict over the sub-period just ended and, if ``correct``, correct with
+        ``fin_angle_rad``; leaves cos α, 1/cos α and the applied swashplate (clipped to its
+        limits) in ``_c_prev``, ``_inv_c_prev`` and ``_u_app_prev`` for :meth:`step`."""
         spec = self.mpc.spec
         u_app = swash_angle_rad
         if u_app > spec.u_max:
@@ -239,7 +241,8 @@ class EsoMpcLaw:
         self._inv_c_prev = inv_c
         self._u_in = u_in
         eso.predict(u_in)
-        eso.correct(fin_angle_rad)
+        if correct:  # a held sample is not corrected on: the prediction stands
+            eso.correct(fin_angle_rad)
         if not (
             math.isfinite(eso.x1)
             and math.isfinite(eso.x2)
@@ -253,7 +256,16 @@ class EsoMpcLaw:
             self._estimator_resets += 1
             self.telemetry.estimator_resets = self._estimator_resets
 
-    def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+    def step(
+        self,
+        command_rad: float,
+        fin_angle_rad: float,
+        swash_angle_rad: float,
+        fin_fresh: bool = True,
+    ) -> float:
+        """One fin-loop step (see the module docstring). ``fin_fresh`` False: the fin sample is
+        the held value of an earlier tick (no new frame), so the ESO's last sub-step is
+        predicted, not corrected on it; the MPC still runs on the estimate."""
         mpc = self.mpc
         spec = mpc.spec
         tel = self.telemetry
@@ -298,7 +310,7 @@ class EsoMpcLaw:
         # harness did not observe since the last fin step are predicted without correction
         eso = self.eso
         self._predict_unobserved(self.observer_substeps - 1 - self._observed)
-        self._observe(fin_angle_rad, swash_angle_rad)
+        self._observe(fin_angle_rad, swash_angle_rad, fin_fresh)
         c, inv_c, u_app = self._c_prev, self._inv_c_prev, self._u_app_prev
         x1, x2, x3, d = eso.x1, eso.x2, eso.x3, eso.d
         # 3. incremental state and reference (eq. 20, 26)

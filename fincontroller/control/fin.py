@@ -9,7 +9,7 @@ gets the samples of the ticks between its fin steps too. No harness-specific bra
 
 from __future__ import annotations
 
-from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry
+from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry, ObservingLaw
 from fincontroller.control.swashplate import SwashplatePD
 
 
@@ -17,11 +17,15 @@ class FinServo:
     """Multi-rate fin servo: ``law`` every ``decimation`` ticks, ``pd`` every tick.
 
     A law with ``observer_substeps`` > 1 (the ESO at the base tick) also gets the samples of
-    the ticks in between, through its ``observe(fin_angle_rad, swash_angle_rad)``.
+    the ticks in between, through its ``observe(fin_angle_rad, swash_angle_rad)``. An
+    observing law (:class:`~fincontroller.control.base.ObservingLaw`) is also told when the
+    fin sample is a held one (``fin_fresh`` False), so that its estimator does not correct on
+    it; any other law just gets the held value.
     """
 
     __slots__ = (
         "_count",
+        "_knows_freshness",
         "_observe",
         "decimation",
         "fin_step_due",
@@ -45,6 +49,7 @@ class FinServo:
             )
         # a law whose observer runs at the base tick gets every tick's samples (observe())
         self._observe = law.observe if substeps > 1 else None
+        self._knows_freshness = isinstance(law, ObservingLaw)
         self.law = law
         self.pd = pd
         self.decimation = decimation
@@ -68,12 +73,23 @@ class FinServo:
         self.fin_step_due = True
         self.swash_setpoint_rad = swash_angle_rad
 
-    def tick(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
-        """One base tick; returns the servo-valve current [A]."""
+    def tick(
+        self,
+        command_rad: float,
+        fin_angle_rad: float,
+        swash_angle_rad: float,
+        fin_fresh: bool = True,
+    ) -> float:
+        """One base tick; returns the servo-valve current [A]. ``fin_fresh`` False: no new
+        fin sample arrived this tick and ``fin_angle_rad`` is the held one."""
         if self._count == 0:
-            self.swash_setpoint_rad = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)
+            if fin_fresh or not self._knows_freshness:
+                sp = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)
+            else:
+                sp = self.law.step(command_rad, fin_angle_rad, swash_angle_rad, False)
+            self.swash_setpoint_rad = sp
         elif self._observe is not None:
-            self._observe(fin_angle_rad, swash_angle_rad)
+            self._observe(fin_angle_rad, swash_angle_rad, fin_fresh)
         self._count += 1
         if self._count >= self.decimation:
             self._count = 0

@@ -527,7 +527,7 @@ class ControlLoop:
             try:
                 if servo.fin_step_due:
                     t0 = self.clock.monotonic_ns()
-                    valve = servo.tick(cmd, fin, swash)
+                    valve = servo.tick(cmd, fin, swash, x.fin_new)
                     t1 = self.clock.monotonic_ns()
                     self.fin_step.add(t1 - t0)
                     if t1 > deadline + self.fin_period_ns:
@@ -536,9 +536,9 @@ class ControlLoop:
                     if it > self._qp_iter_max:
                         self._qp_iter_max = it
                 else:
-                    # between fin steps a law's observer (ObservingLaw) takes only news: a tick
-                    # without a new fin sample is predicted, not corrected on the held value
-                    valve = servo.tick(cmd, fin if x.fin_new else math.nan, swash)
+                    # a law's observer (ObservingLaw) takes only news: a tick without a new
+                    # fin sample is predicted, not corrected on the held value
+                    valve = servo.tick(cmd, fin, swash, x.fin_new)
             except Exception as exc:  # a raising law is a non-finite output: trip, neutral
                 valve = math.nan
                 self.servo_errors += 1

@@ -149,8 +149,10 @@ def test_observer_at_the_tick_is_eq30_at_one_millisecond_on_every_sample():
     """Driven as FinServo drives it (step on every 5th tick, observe in between), the law's
     ESO equals a stand-alone ESO at 1 ms fed each tick: predict with the trapezoid of the last
     two clipped swashplate samples over cos α, then correct with the tick's fin angle. Non-finite
-    samples (also on a fin-step tick) are predicted only, with the last input; a reset in the
-    middle of a period restarts the sub-step count."""
+    samples (also on a fin-step tick) are predicted only, with the last input; a held fin
+    sample (fin_fresh False, between fin steps and on one) is predicted with the tick's
+    swashplate and not corrected on; a reset in the middle of a period restarts the sub-step
+    count."""
     cfg = load_controller_config(overrides=["mpc.eso.rate=base_tick"])
     law = build_eso_mpc(cfg)
     ref = NonlinearEso(law.eso.a2, law.eso.a3, law.eso.b, theta=cfg.mpc.eso.theta,
@@ -163,6 +165,9 @@ def test_observer_at_the_tick_is_eq30_at_one_millisecond_on_every_sample():
     sw[7] = 0.9  # beyond the swashplate limit: clipped before it enters the model
     # fin steps fall on k = 1, 6, 11, 16, 21, then (after the reset at 23) 24, 29, 34, …
     fin[11], fin[17], sw[31], sw[34] = math.nan, math.nan, math.inf, math.nan
+    held = {13, 16, 27}  # no new fin frame: the fin sample is the one of the tick before
+    for k in sorted(held):
+        fin[k] = fin[k - 1]
 
     def start(k):
         law.reset(fin[k], sw[k])
@@ -177,17 +182,19 @@ def test_observer_at_the_tick_is_eq30_at_one_millisecond_on_every_sample():
             prev, last_in = start(k)
             phase = 0
             continue
+        fresh = k not in held
         if phase == 0:
-            law.step(0.25, fin[k], sw[k])
+            law.step(0.25, fin[k], sw[k], fresh)
         else:
-            law.observe(fin[k], sw[k])
+            law.observe(fin[k], sw[k], fresh)
         phase = (phase + 1) % 5
         if math.isfinite(fin[k]) and math.isfinite(sw[k]):
             u = min(max(sw[k], -umax), umax)
             last_in = 0.5 * (u + prev) / math.cos(fin[k])
             prev = u
             ref.predict(last_in)
-            ref.correct(fin[k])
+            if fresh:
+                ref.correct(fin[k])
         else:
             ref.predict(last_in)
         e = law.eso

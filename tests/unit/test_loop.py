@@ -425,40 +425,60 @@ def stub_rig(law_cls: type[StubLaw] = StubLaw) -> tuple[Rig, StubLaw]:
     return r, law
 
 
-def test_an_observer_between_fin_steps_gets_only_new_fin_samples() -> None:
-    """On the ticks between fin steps an observing law (the MPC's ESO at the base tick) is
-    given the fin angle only when a new fin frame arrived in that tick; otherwise NaN (its
-    sub-step is predicted, not corrected on the held value). The fin step itself always
-    gets the latest value, and the swashplate sample is passed on every tick."""
+def test_an_observer_is_told_which_fin_samples_are_held() -> None:
+    """An observing law (the MPC's ESO at the base tick) is told on every tick, the fin steps
+    included, whether a new fin frame arrived (``fin_fresh``): a tick without one gets the
+    held value flagged, so that its sub-step is predicted, not corrected on it. The
+    swashplate sample is passed on every tick."""
 
     class ObservingStub(StubLaw):
         observer_substeps = 5
 
         def __init__(self, ts_s: float) -> None:
             super().__init__(ts_s)
-            self.seen: list[tuple[str, float]] = []
+            self.seen: list[tuple[str, float, bool]] = []
 
-        def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
-            self.seen.append(("step", fin_angle_rad))
+        def step(
+            self,
+            command_rad: float,
+            fin_angle_rad: float,
+            swash_angle_rad: float,
+            fin_fresh: bool = True,
+        ) -> float:
+            self.seen.append(("step", fin_angle_rad, fin_fresh))
             return super().step(command_rad, fin_angle_rad, swash_angle_rad)
 
-        def observe(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        def observe(
+            self, fin_angle_rad: float, swash_angle_rad: float, fin_fresh: bool = True
+        ) -> None:
             assert math.isfinite(swash_angle_rad)
-            self.seen.append(("observe", fin_angle_rad))
+            self.seen.append(("observe", fin_angle_rad, fin_fresh))
 
     r, law = stub_rig(ObservingStub)
     assert isinstance(law, ObservingStub)
     active_rig(r)
+    seen = law.seen
     r.until(lambda: r.servo.fin_step_due, 10)
+    i = len(seen)
     r.tick()  # the fin step; the next tick is one in between
     r.script.send_fin = False
     r.tick()
     r.script.send_fin = True
     r.tick()
-    (k1, f1), (k2, f2), (k3, f3) = law.seen[-3:]
+    (k1, f1, n1), (k2, f2, n2), (k3, f3, n3) = seen[i : i + 3]
     assert (k1, k2, k3) == ("step", "observe", "observe")
-    assert math.isfinite(f1) and math.isnan(f2) and math.isfinite(f3)
-    assert r.mode is Mode.LOCAL and r.status()["faults"] == []  # one missing frame is no fault
+    assert (n1, n2, n3) == (True, False, True)
+    assert f2 == f1 and math.isfinite(f3)  # the held value, flagged
+    r.until(lambda: r.servo.fin_step_due, 10)
+    i = len(seen)
+    r.script.send_fin = False
+    r.tick()  # a fin step without a new fin frame
+    r.script.send_fin = True
+    r.tick()
+    (k4, f4, n4), (k5, _, n5) = seen[i : i + 2]
+    assert (k4, n4) == ("step", False) and f4 == seen[i - 1][1]  # held on the fin step too
+    assert (k5, n5) == ("observe", True)
+    assert r.mode is Mode.LOCAL and r.status()["faults"] == []  # missing frames are no fault
     r.close()
 
 

@@ -120,11 +120,11 @@ def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
         def reset(self, fin, swash):
             pass
 
-        def step(self, cmd, fin, swash):
+        def step(self, cmd, fin, swash, fin_fresh=True):
             events.append(("step", fin))
             return 0.0
 
-        def observe(self, fin, swash):
+        def observe(self, fin, swash, fin_fresh=True):
             events.append(("observe", fin))
 
     servo = FinServo(ObservingLaw(), inner.pd)
@@ -138,6 +138,20 @@ def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
     ObservingLaw.observer_substeps = 3  # observes 3 times per fin step, the servo ticks 5
     with pytest.raises(ValueError, match="observes 3 times"):
         FinServo(ObservingLaw(), inner.pd)
+
+
+def test_fin_servo_gives_a_plain_law_the_held_fin_sample_unflagged():
+    """A law without an observer at the tick (the PIDs) is not told that a fin sample is a
+    held one: it gets the held value, with the three arguments of ``FinAngleLaw.step``, and
+    returns what it returns for a fresh one."""
+    cfg = load_controller_config()
+    fresh, held = build_fin_servo("pid1", cfg), build_fin_servo("pid1", cfg)
+    for servo in (fresh, held):
+        servo.reset(0.0, 0.0)
+    for k in range(20):
+        a = fresh.tick(0.1, 0.001 * k, 0.0)
+        b = held.tick(0.1, 0.001 * k, 0.0, k % 2 == 0)
+        assert a == b
 
 
 def test_fin_servo_refuses_non_integer_rate_ratio():

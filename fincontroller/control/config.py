@@ -75,6 +75,11 @@ class TdConfig:
     rate_fraction: float = bounded(0.95, min=0.05, max=1.5, doc="of the no-load pump rate")
     kinematic_rate_limit: bool = True
     command_feedforward: bool = True
+    approach_hold_back_deg: float = bounded(
+        0.0, min=0.0, max=5.0, doc="final approach towards 0°: hold-back (0 = off)"
+    )
+    approach_rate_deg_s: float = bounded(3.0, min=0.1, max=100.0, min_exclusive=True)
+    approach_start_deg: float = bounded(0.5, min=0.0, max=5.0)
 
 
 @dataclass(frozen=True)

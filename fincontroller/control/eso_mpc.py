@@ -46,7 +46,7 @@ from fincontroller.control.eso import NonlinearEso
 from fincontroller.control.model import Eq17, PhysicalParams, fin_model
 from fincontroller.control.mpc import CondensedMpc, MpcSolver, MpcSpec
 from fincontroller.control.qp import QpSettings, make_backend
-from fincontroller.control.td import TrackingDifferentiator
+from fincontroller.control.td import FinalApproach, TrackingDifferentiator
 
 
 class EsoMpcLaw:
@@ -65,6 +65,7 @@ class EsoMpcLaw:
         eso_input_measured: bool = False,
         kinematic_compensation: bool = True,
         observer_substeps: int = 1,
+        approach: FinalApproach | None = None,
         name: str = "mpc",
     ) -> None:
         if observer_substeps < 1:
@@ -131,9 +132,11 @@ class EsoMpcLaw:
         self._d_prev = 0.0
         self._u_app_prev = 0.0
         self._cmd_prev = math.nan
+        self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
         self._xr_valid = False
         self.command_feedforward = command_feedforward
+        self.approach = approach
         self.kinematic = kinematic_compensation
         self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
         self._c_prev = 1.0
@@ -162,7 +165,10 @@ class EsoMpcLaw:
         self._inv_c_prev = 1.0 / self._cos_of(x1)
         self.td.reset(x1, 0.0)
         self._cmd_prev = math.nan
+        self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
+        if self.approach is not None:
+            self.approach.reset()
         self._xr_valid = False
         self._u_app_prev = u0
         self.eso.reset(x1, u0 * self._inv_c_prev)
@@ -288,12 +294,27 @@ class EsoMpcLaw:
         # 1. planner preview and advance (eq. 22, 26)
         alpha, omega, acc = self._alpha, self._omega, self._acc
         am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
+        # a set-point jump: faster than the pump can follow (also the first step: NaN)
+        jump = not abs(cmd - self._cmd_prev) <= self.td.rate_limit_at(cmd) * self.ts_s
+        self._cmd_prev = cmd
+        stop = math.nan
         rate = 0.0
-        if self.command_feedforward:
-            rate = (cmd - self._cmd_prev) / self.ts_s
+        ap = self.approach
+        if ap is not None and (ap.active or cmd != ap.target):
+            was_active = ap.active
+            target = cmd
+            cmd = ap.command(target, jump, self.td.alpha, self.ts_s)  # the planner's command
+            if was_active or ap.active:
+                # held back: a held command; creeping: moving at the creep rate, not
+                # extrapolated past the target; at its end the target, held
+                if ap.active and ap.creeping and self.command_feedforward:
+                    rate = ap.direction * ap.rate_rad_s
+                stop = target
+        if stop != stop and self.command_feedforward:  # NaN: no final approach this step
+            rate = (cmd - self._plan_cmd_prev) / self.ts_s
             if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
                 rate = 0.0  # faster than the pump can follow: a set-point jump, hold it
-        self._cmd_prev = cmd
+        self._plan_cmd_prev = cmd
         shifted = rate == 0.0 and cmd == self._preview_cmd
         if shifted:
             # Held command and the planner advanced along the last preview: the new preview is
@@ -302,7 +323,7 @@ class EsoMpcLaw:
             buf[:-1] = buf[1:]  # α*, ω*, a* by one step; their last elements follow
             am[-1], wm[-1], acm[-1] = self.td._advance(am[-2], wm[-2], cmd)
         else:
-            self.td.preview(cmd, alpha, omega, acc, rate, lim)
+            self.td.preview(cmd, alpha, omega, acc, rate, lim, stop)
         self._preview_cmd = cmd if rate == 0.0 else math.nan
         self.td.alpha = am[1]
         self.td.omega = wm[1]
@@ -495,4 +516,14 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         eso_input_measured=e.input == "measured",
         kinematic_compensation=cfg.model.kinematic_compensation,
         observer_substeps=substeps,
+        approach=(
+            FinalApproach(
+                mc.td.approach_hold_back_deg * DEG,
+                mc.td.approach_rate_deg_s * DEG,
+                mc.td.approach_start_deg * DEG,
+                FinalApproach.stopping_distance(mc.td.approach_rate_deg_s * DEG, td.r0, td.h0),
+            )
+            if mc.td.approach_hold_back_deg > 0.0
+            else None
+        ),
     )

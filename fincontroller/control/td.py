@@ -114,14 +114,17 @@ class TrackingDifferentiator:
         acc_out: np.ndarray,
         command_rate_rad_s: float = 0.0,
         command_limit_rad: float = math.inf,
+        command_stop_rad: float = math.nan,
     ) -> None:
         """Roll the planner forward from its current state (eq. 26).
 
         Fills ``alpha_out[j]``, ``omega_out[j]`` (j = 0 … n, j = 0 the current planned state)
         and ``acc_out[j]`` = (ω*(j+1) − ω*(j))/Ts for j = 0 … n−1, where n + 1 is the length of
         ``alpha_out``. The command is held (``command_rate_rad_s`` = 0, eq. 26 as written) or
-        extrapolated at the given rate, within ±``command_limit_rad``; fhan then tracks the
-        moving target (z2 = ω* − rate). The planner's own state is not changed.
+        extrapolated at the given rate, within ±``command_limit_rad`` and not past
+        ``command_stop_rad`` (if given, in the direction of the rate: where a
+        :class:`FinalApproach` creep ends); fhan then tracks the moving target
+        (z2 = ω* − rate). The planner's own state is not changed.
         """
         # The planner step (_advance with fhan of eq. 21) inlined: the same operations in the
         # same order, so the numbers are identical; ~2× faster than calling it per step.
@@ -130,6 +133,12 @@ class TrackingDifferentiator:
         n = alpha_out.shape[0] - 1
         c = command_rad
         rate = command_rate_rad_s
+        hi, lo = command_limit_rad, -command_limit_rad
+        if command_stop_rad == command_stop_rad:  # not NaN: the extrapolation ends there
+            if rate > 0.0:
+                hi = min(hi, command_stop_rad)
+            else:
+                lo = max(lo, command_stop_rad)
         ts = self.ts
         r0, h0 = self.r0, self.h0
         d = r0 * h0 * h0
@@ -170,10 +179,95 @@ class TrackingDifferentiator:
             w_list.append(w)
             if rate != 0.0:
                 c += ts * rate
-                if c > command_limit_rad:
-                    c, rate = command_limit_rad, 0.0
-                elif c < -command_limit_rad:
-                    c, rate = -command_limit_rad, 0.0
+                if c > hi:
+                    c, rate = hi, 0.0
+                elif c < lo:
+                    c, rate = lo, 0.0
         alpha_out[:] = a_list
         omega_out[:] = w_list
         acc_out[:n] = acc_list
+
+
+class FinalApproach:
+    """Held-back final approach for a set-point jump towards the streamline (docs/tuning.md).
+
+    Moving towards 0° at speed the hydrodynamic moment (eq. 14) drives the fin, and the pump
+    has to brake it; a braking shortfall (a leakage error in the model, say) then carries the
+    fin past the target. On a jump that brings the command nearer to 0° without crossing it,
+    the planner's command is held back by ``hold_back_rad`` short of the target; once the
+    plan is within ``start_rad`` of that point, the held-back part shrinks at ``rate_rad_s``,
+    and once it is within ``end_rad`` (the planner's stopping distance from the creep rate,
+    see :meth:`stopping_distance`) the command is the target, onto which fhan brakes without
+    overshoot. The plan thus brakes onto the held-back point at r0 (eq. 21) and slides the
+    last part onto the target at the creep rate, so the braking error ends before it. Moves
+    away from 0° (where the moment brakes the fin itself) and moving commands are passed on
+    unchanged.
+    """
+
+    __slots__ = (
+        "creeping",
+        "direction",
+        "end_rad",
+        "hold_back_rad",
+        "rate_rad_s",
+        "remaining_rad",
+        "start_rad",
+        "target",
+    )
+
+    def __init__(
+        self, hold_back_rad: float, rate_rad_s: float, start_rad: float, end_rad: float = 0.0
+    ) -> None:
+        if not (hold_back_rad > 0.0 and rate_rad_s > 0.0 and start_rad >= 0.0 and end_rad >= 0.0):
+            raise ValueError(
+                "the final approach needs a hold-back > 0, a rate > 0, a start and an end >= 0"
+            )
+        self.hold_back_rad = hold_back_rad
+        self.rate_rad_s = rate_rad_s
+        self.start_rad = start_rad
+        self.end_rad = end_rad
+        self.reset()
+
+    @staticmethod
+    def stopping_distance(rate_rad_s: float, r0: float, h0: float) -> float:
+        """Distance in which fhan (eq. 21) stops a plan moving at ``rate_rad_s`` onto a held
+        target without passing it: ω²/(2·r0) braking plus 2·h0·ω for its look-ahead
+        y = z1 + h0·z2 (measured: at 3°/s, r0 800°/s², h0 = 1.5·Ts the plan then stays
+        short of the target; with the command run onto the target it passes by 0.015°)."""
+        return rate_rad_s * rate_rad_s / (2.0 * r0) + 2.0 * h0 * rate_rad_s
+
+    def reset(self) -> None:
+        self.target = math.nan
+        self.direction = 0.0
+        self.remaining_rad = 0.0
+        self.creeping = False
+
+    @property
+    def active(self) -> bool:
+        """Whether the planner's command differs from the target (held back or creeping)."""
+        return self.remaining_rad > 0.0
+
+    def command(self, target_rad: float, jump: bool, plan_rad: float, ts: float) -> float:
+        """The planner's command this step for the set-point ``target_rad``.
+
+        ``jump``: the set-point changed faster than the pump can follow; ``plan_rad``: the
+        planned angle α* at the start of the step. While :attr:`active`, the command moves
+        at ``direction · rate_rad_s`` once it creeps (and goes on creeping to the end) and
+        must not be extrapolated past the target.
+        """
+        if target_rad != self.target:
+            self.remaining_rad = 0.0
+            self.creeping = False
+            if jump and target_rad * plan_rad >= 0.0 and abs(target_rad) < abs(plan_rad):
+                self.direction = 1.0 if target_rad > plan_rad else -1.0
+                self.remaining_rad = min(self.hold_back_rad, abs(target_rad - plan_rad))
+            self.target = target_rad
+        if self.remaining_rad > 0.0:
+            if not self.creeping:
+                held = target_rad - self.direction * self.remaining_rad
+                self.creeping = self.direction * (held - plan_rad) <= self.start_rad
+            if self.creeping:
+                r = self.remaining_rad - self.rate_rad_s * ts
+                self.remaining_rad = r if r > self.end_rad else 0.0
+            return target_rad - self.direction * self.remaining_rad
+        return target_rad

@@ -21,13 +21,11 @@ NOISE = 0.02
 # Measured with the committed defaults (seed 0, 0.02° noise); see docs/tuning.md.
 KNOWN_MISSES = {
     ("step-0-40", "nominal"): "steady-state error 0.055° > 0.05° (stick-slip hunting)",
-    ("park", "leakage-x2"): "overshoot 0.81 % > 0.5 %",
 }
 # Without sensor noise (no dither): the fin first sticks 0.16° short and every corrective
 # break-away slips past the target by about the elastic slip (docs/tuning.md, "Stiction").
 KNOWN_MISSES_NO_NOISE = {
     ("step-0-40", "nominal"): "steady-state error 0.094° > 0.05° (stick-slip hunting)",
-    ("park", "leakage-x2"): "overshoot 0.80 % > 0.5 %",
 }
 
 
@@ -98,6 +96,19 @@ def test_park_without_noise(variant):
     m = run("park", variant, noise=None)
     assert m["steady_state_error_deg"] <= 0.1
     assert m["overshoot_pct"] <= 0.5
+
+
+@pytest.mark.parametrize("noise", [None, NOISE], ids=["no-noise", "noise"])
+def test_park_at_double_leakage_needs_the_final_approach(noise):
+    """The held-back final approach (``mpc.td.approach_*``) is what keeps ``park`` within
+    0.5 % at pump leakage ×2: without it the braking shortfall of the model's leakage error
+    carries the fin 0.8 % past the streamline (docs/tuning.md, "Final approach")."""
+    off = load_controller_config(overrides=["mpc.td.approach_hold_back_deg=0"])
+    plant = VARIANTS["leakage-x2"]
+    m_off = simulate("park", "mpc", plant_overrides=plant, noise_deg=noise, controller_config=off)
+    m_on = simulate("park", "mpc", plant_overrides=plant, noise_deg=noise).metrics
+    assert m_off.metrics["overshoot_pct"] > 0.5
+    assert m_on["overshoot_pct"] <= 0.5 and m_on["steady_state_error_deg"] <= 0.1
 
 
 def test_table2_mpc_faster_than_both_pids_without_overshoot():

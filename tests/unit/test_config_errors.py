@@ -61,6 +61,8 @@ def test_every_plant_parameter_has_unit_and_source():
         ("pid_presets.pid1.kq=1", "pid_presets.pid1.kq: unknown key"),
         ("fin_loop_period_s=fast", "fin_loop_period_s: expected a number"),
         ("swash_pd=1", "swash_pd: is a group"),
+        ("mpc.td.approach_rate_deg_s=0", "mpc.td.approach_rate_deg_s: 0.0 is outside"),
+        ("mpc.td.approach_hold_back_deg=-0.5", "mpc.td.approach_hold_back_deg: -0.5 is outside"),
     ],
 )
 def test_controller_config_errors_name_the_key(override, message):

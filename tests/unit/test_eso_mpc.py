@@ -233,3 +233,43 @@ def test_shifted_preview_cache_equals_full_recomputation(cfg):
         a = cached.step(cmd, fin[k], sw[k])
         b = full.step(cmd, fin[k], sw[k])
         assert a == pytest.approx(b, abs=1e-12)
+
+
+def test_final_approach_holds_back_only_jumps_towards_zero(cfg):
+    """On its nominal model: a jump towards 0° (park from 30°) is planned to stop short and
+    creep onto the target, so the planned angle never passes 0°; a move away from 0° gives
+    the same set-points as with the approach off (``mpc.td.approach_hold_back_deg: 0``)."""
+    off = load_controller_config(overrides=["mpc.td.approach_hold_back_deg=0"])
+    assert build_eso_mpc(off).approach is None
+    law_on, law_off = build_eso_mpc(cfg), build_eso_mpc(off)
+    assert law_on.approach is not None
+
+    away = lambda t: 40.0 if t >= 0.05 else 0.0  # noqa: E731
+    _, sp_on = nominal_loop(law_on, cfg, away, 1.0)
+    _, sp_off = nominal_loop(law_off, off, away, 1.0)
+    assert sp_on == pytest.approx(sp_off, abs=1e-12)  # (ProxQP repeats to ≈ 1e-15 only)
+
+    park = lambda t: 0.0  # noqa: E731
+    plans = {}
+    for name, law, c in (("on", law_on, cfg), ("off", law_off, off)):
+        planned = []
+        orig = law.step
+
+        def step(cmd, fin, sw, *a, law=law, orig=orig, planned=planned):
+            out = orig(cmd, fin, sw, *a)
+            planned.append(law.td.alpha)
+            return out
+
+        law.step = step
+        fin, _ = nominal_loop(law, c, park, 1.2, x0=30.0)
+        plans[name] = np.degrees(planned)
+        assert abs(fin[-1]) < 0.05
+    on, off_plan = plans["on"], plans["off"]
+    assert on.min() >= -1e-9  # the planned angle does not pass the streamline
+    assert abs(on[-1]) < 1e-12
+    # the last part is planned at the creep rate: from 0.3° to 0.1° in 0.2°/(3°/s)
+    k3, k1 = int(np.argmax(on <= 0.3)), int(np.argmax(on <= 0.1))
+    creep = 0.2 / cfg.mpc.td.approach_rate_deg_s / cfg.fin_loop_period_s
+    assert k1 - k3 == pytest.approx(creep, abs=1)
+    assert int(np.argmax(off_plan <= 0.1)) - int(np.argmax(off_plan <= 0.3)) <= 2  # at r0
+    assert np.argmax(on <= 1e-9) > np.argmax(off_plan <= 1e-9)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fincontroller.control.td import TrackingDifferentiator, fhan
+from fincontroller.control.td import FinalApproach, TrackingDifferentiator, fhan
 
 TS = 0.005
 
@@ -154,3 +154,72 @@ def test_preview_with_a_moving_command_equals_stepping_the_planner(kinematic):
         if c > limit:
             c, r = limit, 0.0
     assert r == 0.0  # the command reached its limit inside the preview
+
+
+def test_preview_stops_a_moving_command_at_the_stop():
+    """With ``command_stop_rad`` the extrapolated command ends there (in the direction of its
+    rate): the preview equals one with the command clamped at the stop by hand."""
+    n = 40
+    td = TrackingDifferentiator(14.0, TS, rate_limit_rad_s=1.0, h0=1.5 * TS, kinematic=False)
+    td.reset(0.0, 0.0)
+    for rate, stop in ((0.5, 0.02), (-0.5, -0.03)):
+        a, w, acc = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n)
+        td.preview(0.0, a, w, acc, rate, math.inf, stop)
+        # by hand: the planner tracking c(j) = clamp(j·Ts·rate), with the rate as its z2 shift
+        x1, x2, c, r = 0.0, 0.0, 0.0, rate
+        for j in range(n):
+            x1, x2, _ = td._advance(x1, x2, c, r)
+            assert (a[j + 1], w[j + 1]) == pytest.approx((x1, x2), abs=1e-15)
+            c += TS * r
+            if r != 0.0 and (c - stop) * r > 0.0:
+                c, r = stop, 0.0
+        assert abs(a[-1]) <= abs(stop) + 1e-3  # the plan does not run away past the stop
+
+
+def test_final_approach_holds_back_a_jump_towards_zero_and_creeps_onto_it():
+    deg = math.radians
+    ap = FinalApproach(deg(0.5), deg(3.0), deg(0.5))
+    # park from 30°: held back 0.5° short of 0° while the plan is far away
+    assert ap.command(0.0, True, deg(30.0), TS) == pytest.approx(deg(0.5))
+    assert ap.active
+    assert ap.command(0.0, False, deg(20.0), TS) == pytest.approx(deg(0.5))
+    # within 0.5° of the held-back point: the command creeps at 3°/s, reaching 0° in 1/6 s,
+    # and goes on creeping wherever the plan is
+    cmds = [ap.command(0.0, False, deg(0.9 if k == 0 else 5.0), TS) for k in range(40)]
+    steps = np.diff([deg(0.5), *cmds])
+    assert steps[:33] == pytest.approx(-deg(3.0) * TS)
+    assert cmds[-1] == 0.0 and not ap.active
+    assert ap.command(0.0, False, 0.0, TS) == 0.0
+
+
+@pytest.mark.parametrize(
+    ("target", "plan", "jump"),
+    [
+        (40.0, 0.0, True),  # away from 0°: the moment brakes the fin itself
+        (-10.0, 30.0, True),  # across 0°
+        (43.0, -43.0, True),  # across 0°, same magnitude
+        (10.0, 10.3, False),  # a moving command
+        (0.0, 0.0, True),  # already there
+    ],
+)
+def test_final_approach_passes_other_moves_unchanged(target, plan, jump):
+    deg = math.radians
+    ap = FinalApproach(deg(0.5), deg(3.0), deg(0.5))
+    assert ap.command(deg(target), jump, deg(plan), TS) == deg(target)
+    assert not ap.active
+
+
+def test_final_approach_short_move_and_new_target():
+    deg = math.radians
+    ap = FinalApproach(deg(0.5), deg(3.0), deg(0.5))
+    # a move shorter than the hold-back is held back by its own length: it creeps all the way
+    assert ap.command(deg(10.0), True, deg(10.2), TS) == pytest.approx(deg(10.2 - 3.0 * TS))
+    # a new set-point ends the approach to the old one
+    assert ap.command(deg(20.0), True, deg(10.2), TS) == deg(20.0) and not ap.active
+
+
+def test_final_approach_refuses_bad_settings():
+    with pytest.raises(ValueError, match="hold-back"):
+        FinalApproach(0.0, 0.05, 0.01)
+    with pytest.raises(ValueError, match="rate"):
+        FinalApproach(0.01, 0.0, 0.01)

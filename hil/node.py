@@ -360,8 +360,8 @@ class PlantNode:
             if late > n:
                 self.counts["frozen_ms"] += late - n
                 self.longest_freeze_ms = max(self.longest_freeze_ms, late - n)
-                if late * TICK_S >= report_s:
-                    report_stall("fin-hil plant", late * TICK_S, now)
+            if late * TICK_S >= report_s:  # caught up or not: it was a stall of this process
+                report_stall("fin-hil plant", late * TICK_S, now)
             self.tick(n)
             done = due
             if duration is not None and self.t_s >= duration:

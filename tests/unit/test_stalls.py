@@ -43,9 +43,15 @@ class _FakeClock:
         self.t += max(dt, 1e-6)  # a real sleep always lets some time pass
 
 
-def _node(clock: _FakeClock, duration_s: float) -> PlantNode:
+def _node(clock: _FakeClock, duration_s: float, *overrides: str) -> PlantNode:
     cfg = load_node_config(
-        None, ["can.interface=virtual", "can.channel=stall-test", f"node.duration_s={duration_s}"]
+        None,
+        [
+            "can.interface=virtual",
+            "can.channel=stall-test",
+            f"node.duration_s={duration_s}",
+            *overrides,
+        ],
     )
     node = PlantNode(cfg)
     tick = node.tick
@@ -83,6 +89,21 @@ def test_plant_node_reports_its_own_stall(capsys: pytest.CaptureFixture[str]) ->
     assert stalls[0].end_mono == pytest.approx(1000.140, abs=1e-4)  # the 20th tick + 120 ms
     assert node.longest_freeze_ms >= 100  # the plant's time stood still meanwhile
     assert node.t_s == pytest.approx(0.25)
+
+
+def test_plant_node_reports_a_stall_it_caught_up(capsys: pytest.CaptureFixture[str]) -> None:
+    """A stall at least ``stall_report_ms`` long is reported even when it is shorter than the
+    catch-up window (``max_catchup_ticks``), i.e. when the plant's time did not stand still."""
+    clock = _FakeClock()
+    clock.stall_at = {20: 0.0055}
+    node = _node(clock, 0.1, "node.stall_report_ms=2", "node.max_catchup_ticks=10")
+    try:
+        node.run(lambda: False, clock=clock, sleep=clock.sleep)
+    finally:
+        node.bus.close()
+    stalls = read_stalls_from(capsys.readouterr().err)
+    assert [s.who for s in stalls] == ["fin-hil plant"] and stalls[0].ms >= 5.0, stalls
+    assert node.longest_freeze_ms == 0  # caught up: the plant's time ran on
 
 
 def test_plant_node_stopped_during_a_stall_reports_it(capsys: pytest.CaptureFixture[str]) -> None:

@@ -14,17 +14,24 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
+from hil.params import load_plant_params
 from hil.sim import simulate
 
-LEAK = 1.1e-11  # nominal total pump leakage of plant.yaml [m³/(s·Pa)], split 0.6 / 0.4
+_PUMP = load_plant_params().pump  # the nominal leakages of hil/plant.yaml, scaled below
 VARIANTS: dict[str, tuple[str, ...]] = {
     "nominal": (),
     "bulk-0.5GPa": ("fluid.bulk_modulus_pa=5e8",),
     "bulk-1.0GPa": ("fluid.bulk_modulus_pa=1e9",),
     "inertia-800": ("fin.inertia_kg_m2=800",),
     "inertia-1200": ("fin.inertia_kg_m2=1200",),
-    "leakage-x0.5": (f"pump.leakage_internal={0.3 * LEAK}", f"pump.leakage_external={0.2 * LEAK}"),
-    "leakage-x2": (f"pump.leakage_internal={1.2 * LEAK}", f"pump.leakage_external={0.8 * LEAK}"),
+    "leakage-x0.5": (
+        f"pump.leakage_internal={0.5 * _PUMP.leakage_internal}",
+        f"pump.leakage_external={0.5 * _PUMP.leakage_external}",
+    ),
+    "leakage-x2": (
+        f"pump.leakage_internal={2.0 * _PUMP.leakage_internal}",
+        f"pump.leakage_external={2.0 * _PUMP.leakage_external}",
+    ),
 }
 
 

@@ -203,7 +203,8 @@ class EsoMpcLaw:
         steps, with that tick's samples; :class:`~fincontroller.control.fin.FinServo` calls
         it. A non-finite sample is not corrected on: the sub-step is predicted only, with the
         last input. A held fin sample (``fin_fresh`` False: no new fin frame this tick) is not
-        corrected on either, but the tick's swashplate sample still updates the input.
+        corrected on either, but the tick's swashplate sample still updates the input (with
+        ``input: measured``; with ``setpoint`` the input is the last set-point, as always).
 
         Predict-only sub-steps are for occasional missing samples. A harness that never
         observes (calls :meth:`step` alone) gets one correction per Ts with the sub-step's

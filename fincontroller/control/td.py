@@ -231,9 +231,9 @@ class FinalApproach:
     @staticmethod
     def stopping_distance(rate_rad_s: float, r0: float, h0: float) -> float:
         """Distance in which fhan (eq. 21) stops a plan moving at ``rate_rad_s`` onto a held
-        target without passing it: ω²/(2·r0) braking plus 2·h0·ω for its look-ahead
-        y = z1 + h0·z2 (measured: at 3°/s, r0 800°/s², h0 = 1.5·Ts the plan then stays
-        short of the target; with the command run onto the target it passes by 0.015°)."""
+        target: ω²/(2·r0) braking plus 2·h0·ω for its look-ahead y = z1 + h0·z2. Measured at
+        r0 800°/s², h0 = 1.5·Ts: at 3°/s the law's plan then stays short of the target (with
+        the command run onto it, it passes by 0.025°); at 10°/s it still passes by 0.001°."""
         return rate_rad_s * rate_rad_s / (2.0 * r0) + 2.0 * h0 * rate_rad_s
 
     def reset(self) -> None:

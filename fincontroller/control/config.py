@@ -78,8 +78,15 @@ class TdConfig:
     approach_hold_back_deg: float = bounded(
         0.0, min=0.0, max=5.0, doc="final approach towards 0°: hold-back (0 = off)"
     )
-    approach_rate_deg_s: float = bounded(3.0, min=0.1, max=100.0, min_exclusive=True)
-    approach_start_deg: float = bounded(0.5, min=0.0, max=5.0)
+    approach_rate_deg_s: float = bounded(
+        3.0, min=0.1, max=100.0, min_exclusive=True, doc="creep rate onto the target"
+    )
+    approach_start_deg: float = bounded(
+        0.5, min=0.0, max=5.0, doc="creep starts with the plan this near the held-back point"
+    )
+    approach_min_jump_deg: float = bounded(
+        1.0, min=0.0, max=90.0, doc="smallest set-point jump that engages the approach"
+    )
 
 
 @dataclass(frozen=True)

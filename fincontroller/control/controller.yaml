@@ -55,6 +55,7 @@ mpc:
     approach_hold_back_deg: 0.5     # a jump towards 0° (not across it): plan stops this short, 0 = off
     approach_rate_deg_s: 3.0        # ... then creeps onto the target (above the Stribeck rate)
     approach_start_deg: 0.5         # ... starting once the plan is this near the held-back point
+    approach_min_jump_deg: 1.0      # ... on a set-point jump at least this big (not a 10 ms command stream)
   eso:
     theta: 40.0                     # observer bandwidth θ [rad/s]
     k: [4.0, 6.0, 4.0, 1.0]         # k_o1…k_o4: M_K (eq. 31) with all roots at −1 (observer error roots incl. the model: docs/tuning.md)

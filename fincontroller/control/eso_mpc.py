@@ -2,10 +2,13 @@
 
 Per fin-loop step k:
 
-1. clip the command to ±fin limit; TD preview α*_fr, ω*_fr, a*_fr (k … k+N+2) by rolling the
+1. clip the command to ±fin limit; on a set-point jump towards 0° the final approach
+   (:class:`~fincontroller.control.td.FinalApproach`) holds the planner's command back and
+   then creeps it onto the target; TD preview α*_fr, ω*_fr, a*_fr (k … k+N+2) by rolling the
    planner (eq. 22, 26) — with the command held, or extrapolated at its own rate when it moves
-   no faster than the pump can follow — then advance the planner one step. While the command
-   is held the previous preview (and stacked reference) is shifted by one step instead;
+   no faster than the pump can follow (a creeping command at the creep rate, stopped at the
+   target) — then advance the planner one step. While the command is held the previous
+   preview (and stacked reference) is shifted by one step instead;
 2. ESO (eq. 30): prediction over the period just ended with the measured, saturated
    swashplate angle, then correction with the newest fin angle. With ``observer_substeps``
    > 1 (``mpc.eso.rate: base_tick``) eq. 30 runs at Ts/``observer_substeps`` on every base
@@ -131,7 +134,6 @@ class EsoMpcLaw:
         self._xp1 = self._xp2 = self._xp3 = 0.0
         self._d_prev = 0.0
         self._u_app_prev = 0.0
-        self._cmd_prev = math.nan
         self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
         self._xr_valid = False
@@ -164,7 +166,6 @@ class EsoMpcLaw:
         x1 = fin_angle_rad if math.isfinite(fin_angle_rad) else 0.0
         self._inv_c_prev = 1.0 / self._cos_of(x1)
         self.td.reset(x1, 0.0)
-        self._cmd_prev = math.nan
         self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
         if self.approach is not None:
@@ -295,22 +296,21 @@ class EsoMpcLaw:
         # 1. planner preview and advance (eq. 22, 26)
         alpha, omega, acc = self._alpha, self._omega, self._acc
         am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
-        # a set-point jump: faster than the pump can follow (also the first step: NaN)
-        jump = not abs(cmd - self._cmd_prev) <= self.td.rate_limit_at(cmd) * self.ts_s
-        self._cmd_prev = cmd
         stop = math.nan
+        margin = 0.0
         rate = 0.0
         ap = self.approach
         if ap is not None and (ap.active or cmd != ap.target):
             was_active = ap.active
             target = cmd
-            cmd = ap.command(target, jump, self.td.alpha, self.ts_s)  # the planner's command
+            cmd = ap.command(target, self.td.alpha, self.ts_s)  # the planner's command
             if was_active or ap.active:
                 # held back: a held command; creeping: moving at the creep rate, not
                 # extrapolated past the target; at its end the target, held
                 if ap.active and ap.creeping and self.command_feedforward:
                     rate = ap.direction * ap.rate_rad_s
                 stop = target
+                margin = ap.end_rad
         if stop != stop and self.command_feedforward:  # NaN: no final approach this step
             rate = (cmd - self._plan_cmd_prev) / self.ts_s
             if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
@@ -324,7 +324,7 @@ class EsoMpcLaw:
             buf[:-1] = buf[1:]  # α*, ω*, a* by one step; their last elements follow
             am[-1], wm[-1], acm[-1] = self.td._advance(am[-2], wm[-2], cmd)
         else:
-            self.td.preview(cmd, alpha, omega, acc, rate, lim, stop)
+            self.td.preview(cmd, alpha, omega, acc, rate, lim, stop, margin)
         self._preview_cmd = cmd if rate == 0.0 else math.nan
         self.td.alpha = am[1]
         self.td.omega = wm[1]
@@ -489,6 +489,19 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         kinematic=mc.td.kinematic_rate_limit,
         max_angle_rad=cfg.fin_limit_rad,
     )
+    approach = None
+    if mc.td.approach_hold_back_deg > 0.0:
+        rate = mc.td.approach_rate_deg_s * DEG
+        try:
+            approach = FinalApproach(
+                mc.td.approach_hold_back_deg * DEG,
+                rate,
+                mc.td.approach_start_deg * DEG,
+                FinalApproach.stopping_distance(rate, td.r0, td.h0),
+                mc.td.approach_min_jump_deg * DEG,
+            )
+        except ValueError as exc:
+            raise ValueError(f"mpc.td.approach_*: {exc}") from exc
     e = mc.eso
     # The ESO at every base tick uses all the sensor samples (Ts/base tick of them per step).
     substeps = round(ts / cfg.base_tick_s) if e.rate == "base_tick" else 1
@@ -517,14 +530,5 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         eso_input_measured=e.input == "measured",
         kinematic_compensation=cfg.model.kinematic_compensation,
         observer_substeps=substeps,
-        approach=(
-            FinalApproach(
-                mc.td.approach_hold_back_deg * DEG,
-                mc.td.approach_rate_deg_s * DEG,
-                mc.td.approach_start_deg * DEG,
-                FinalApproach.stopping_distance(mc.td.approach_rate_deg_s * DEG, td.r0, td.h0),
-            )
-            if mc.td.approach_hold_back_deg > 0.0
-            else None
-        ),
+        approach=approach,
     )

@@ -17,10 +17,10 @@ class FinServo:
     """Multi-rate fin servo: ``law`` every ``decimation`` ticks, ``pd`` every tick.
 
     A law with ``observer_substeps`` > 1 (the ESO at the base tick) also gets the samples of
-    the ticks in between, through its ``observe(fin_angle_rad, swash_angle_rad)``. An
-    observing law (:class:`~fincontroller.control.base.ObservingLaw`) is also told when the
-    fin sample is a held one (``fin_fresh`` False), so that its estimator does not correct on
-    it; any other law just gets the held value.
+    the ticks in between, through its ``observe(fin_angle_rad, swash_angle_rad,
+    fin_fresh)``, and is told on every tick, fin steps included, when the fin sample is a
+    held one (``fin_fresh`` False), so that its estimator does not correct on it; any other
+    law just gets the held value.
     """
 
     __slots__ = (
@@ -49,7 +49,10 @@ class FinServo:
             )
         # a law whose observer runs at the base tick gets every tick's samples (observe())
         self._observe = law.observe if substeps > 1 else None
-        self._knows_freshness = isinstance(law, ObservingLaw)
+        # Only an observer with sub-steps between fin steps may skip a held sample's
+        # correction; with one correction per Ts (``observer_substeps`` 1) the fin step
+        # corrects on the newest sample, held or not, as it always did.
+        self._knows_freshness = substeps > 1 and isinstance(law, ObservingLaw)
         self.law = law
         self.pd = pd
         self.decimation = decimation

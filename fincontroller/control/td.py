@@ -115,6 +115,7 @@ class TrackingDifferentiator:
         command_rate_rad_s: float = 0.0,
         command_limit_rad: float = math.inf,
         command_stop_rad: float = math.nan,
+        command_stop_margin_rad: float = 0.0,
     ) -> None:
         """Roll the planner forward from its current state (eq. 26).
 
@@ -123,7 +124,8 @@ class TrackingDifferentiator:
         ``alpha_out``. The command is held (``command_rate_rad_s`` = 0, eq. 26 as written) or
         extrapolated at the given rate, within ±``command_limit_rad`` and not past
         ``command_stop_rad`` (if given, in the direction of the rate: where a
-        :class:`FinalApproach` creep ends); fhan then tracks the moving target
+        :class:`FinalApproach` creep ends; within ``command_stop_margin_rad`` of it the command
+        is the stop, held, as the approach does it); fhan then tracks the moving target
         (z2 = ω* − rate). The planner's own state is not changed.
         """
         # The planner step (_advance with fhan of eq. 21) inlined: the same operations in the
@@ -134,11 +136,12 @@ class TrackingDifferentiator:
         c = command_rad
         rate = command_rate_rad_s
         hi, lo = command_limit_rad, -command_limit_rad
+        hi_to, lo_to = hi, lo  # where the command stays once it is past hi (lo)
         if command_stop_rad == command_stop_rad:  # not NaN: the extrapolation ends there
-            if rate > 0.0:
-                hi = min(hi, command_stop_rad)
-            else:
-                lo = max(lo, command_stop_rad)
+            if rate > 0.0 and command_stop_rad - command_stop_margin_rad < hi:
+                hi, hi_to = command_stop_rad - command_stop_margin_rad, command_stop_rad
+            elif rate < 0.0 and command_stop_rad + command_stop_margin_rad > lo:
+                lo, lo_to = command_stop_rad + command_stop_margin_rad, command_stop_rad
         ts = self.ts
         r0, h0 = self.r0, self.h0
         d = r0 * h0 * h0
@@ -180,9 +183,9 @@ class TrackingDifferentiator:
             if rate != 0.0:
                 c += ts * rate
                 if c > hi:
-                    c, rate = hi, 0.0
+                    c, rate = hi_to, 0.0
                 elif c < lo:
-                    c, rate = lo, 0.0
+                    c, rate = lo_to, 0.0
         alpha_out[:] = a_list
         omega_out[:] = w_list
         acc_out[:n] = acc_list
@@ -193,15 +196,17 @@ class FinalApproach:
 
     Moving towards 0° at speed the hydrodynamic moment (eq. 14) drives the fin, and the pump
     has to brake it; a braking shortfall (a leakage error in the model, say) then carries the
-    fin past the target. On a jump that brings the command nearer to 0° without crossing it,
-    the planner's command is held back by ``hold_back_rad`` short of the target; once the
-    plan is within ``start_rad`` of that point, the held-back part shrinks at ``rate_rad_s``,
-    and once it is within ``end_rad`` (the planner's stopping distance from the creep rate,
-    see :meth:`stopping_distance`) the command is the target, onto which fhan brakes without
-    overshoot. The plan thus brakes onto the held-back point at r0 (eq. 21) and slides the
-    last part onto the target at the creep rate, so the braking error ends before it. Moves
-    away from 0° (where the moment brakes the fin itself) and moving commands are passed on
-    unchanged.
+    fin past the target. On a set-point jump of at least ``min_jump_rad`` to a target nearer
+    to 0° than the planned angle and on its side (0° included), the planner's command is
+    held back by ``hold_back_rad`` (or the whole move, if shorter) short of the target; once
+    the plan is within ``start_rad`` of that point, the held-back part shrinks at
+    ``rate_rad_s``, and once it is within ``end_rad`` (the planner's stopping distance from
+    the creep rate, :meth:`stopping_distance`) the command is the target, onto which fhan
+    brakes. The plan thus brakes onto the held-back point at r0 (eq. 21) and slides the last
+    part onto the target at the creep rate, so the braking error ends before it. Moves away
+    from 0° (where the moment brakes the fin itself), moves across it, and a moving command
+    (changes below ``min_jump_rad`` per step, also a command stream in 10 ms frames) are
+    passed on unchanged; such a change while the approach runs ends it.
     """
 
     __slots__ = (
@@ -209,6 +214,7 @@ class FinalApproach:
         "direction",
         "end_rad",
         "hold_back_rad",
+        "min_jump_rad",
         "rate_rad_s",
         "remaining_rad",
         "start_rad",
@@ -216,16 +222,28 @@ class FinalApproach:
     )
 
     def __init__(
-        self, hold_back_rad: float, rate_rad_s: float, start_rad: float, end_rad: float = 0.0
+        self,
+        hold_back_rad: float,
+        rate_rad_s: float,
+        start_rad: float,
+        end_rad: float = 0.0,
+        min_jump_rad: float = 0.0,
     ) -> None:
-        if not (hold_back_rad > 0.0 and rate_rad_s > 0.0 and start_rad >= 0.0 and end_rad >= 0.0):
+        if not (hold_back_rad > 0.0 and rate_rad_s > 0.0):
+            raise ValueError("the final approach needs a hold-back > 0 and a creep rate > 0")
+        if not (start_rad >= 0.0 and end_rad >= 0.0 and min_jump_rad >= 0.0):
+            raise ValueError("the final approach's start, end and minimum jump must be >= 0")
+        if not end_rad < hold_back_rad:
             raise ValueError(
-                "the final approach needs a hold-back > 0, a rate > 0, a start and an end >= 0"
+                f"the creep's stopping distance {math.degrees(end_rad):.3g}° is not shorter "
+                f"than the hold-back {math.degrees(hold_back_rad):.3g}°: lower the creep rate "
+                "or raise the hold-back"
             )
         self.hold_back_rad = hold_back_rad
         self.rate_rad_s = rate_rad_s
         self.start_rad = start_rad
         self.end_rad = end_rad
+        self.min_jump_rad = min_jump_rad
         self.reset()
 
     @staticmethod
@@ -237,6 +255,7 @@ class FinalApproach:
         return rate_rad_s * rate_rad_s / (2.0 * r0) + 2.0 * h0 * rate_rad_s
 
     def reset(self) -> None:
+        """Forget the set-point: the next one is compared with the planned angle."""
         self.target = math.nan
         self.direction = 0.0
         self.remaining_rad = 0.0
@@ -247,18 +266,22 @@ class FinalApproach:
         """Whether the planner's command differs from the target (held back or creeping)."""
         return self.remaining_rad > 0.0
 
-    def command(self, target_rad: float, jump: bool, plan_rad: float, ts: float) -> float:
-        """The planner's command this step for the set-point ``target_rad``.
+    def command(self, target_rad: float, plan_rad: float, ts: float) -> float:
+        """The planner's command this step for the set-point ``target_rad``; ``plan_rad`` is
+        the planned angle α* at the start of the step.
 
-        ``jump``: the set-point changed faster than the pump can follow; ``plan_rad``: the
-        planned angle α* at the start of the step. While :attr:`active`, the command moves
-        at ``direction · rate_rad_s`` once it creeps (and goes on creeping to the end) and
-        must not be extrapolated past the target.
+        While :attr:`active` the command is held, or, once it creeps (to the end), moves at
+        ``direction · rate_rad_s``; it must not be extrapolated past the target.
         """
         if target_rad != self.target:
+            previous = self.target if self.target == self.target else plan_rad  # NaN: reset
             self.remaining_rad = 0.0
             self.creeping = False
-            if jump and target_rad * plan_rad >= 0.0 and abs(target_rad) < abs(plan_rad):
+            if (
+                abs(target_rad - previous) >= self.min_jump_rad
+                and target_rad * plan_rad >= 0.0
+                and abs(target_rad) < abs(plan_rad)
+            ):
                 self.direction = 1.0 if target_rad > plan_rad else -1.0
                 self.remaining_rad = min(self.hold_back_rad, abs(target_rad - plan_rad))
             self.target = target_rad

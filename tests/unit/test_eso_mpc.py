@@ -225,14 +225,17 @@ def test_shifted_preview_cache_equals_full_recomputation(cfg):
     rng = np.random.default_rng(7)
     fin = np.cumsum(rng.normal(scale=2e-3, size=300))
     sw = rng.normal(scale=0.05, size=300)
+    # a step away from 0°, then one back towards it (the final approach holds it back, then
+    # creeps: the cache must stay valid through both)
     for law in (cached, full):
         law.reset(0.0, 0.0)
     for k in range(300):
-        cmd = 0.6 if k >= 10 else 0.0
+        cmd = 0.6 if 10 <= k < 150 else 0.0
         full._preview_cmd = math.nan  # defeat the cache
         a = cached.step(cmd, fin[k], sw[k])
         b = full.step(cmd, fin[k], sw[k])
         assert a == pytest.approx(b, abs=1e-12)
+    assert cached.approach is not None and cached.approach.target == 0.0
 
 
 def test_final_approach_holds_back_only_jumps_towards_zero(cfg):
@@ -273,3 +276,60 @@ def test_final_approach_holds_back_only_jumps_towards_zero(cfg):
     assert k1 - k3 == pytest.approx(creep, abs=1)
     assert int(np.argmax(off_plan <= 0.1)) - int(np.argmax(off_plan <= 0.3)) <= 2  # at r0
     assert np.argmax(on <= 1e-9) > np.argmax(off_plan <= 1e-9)
+
+
+def _park_on_the_nominal_model(law, cfg):
+    """park from 30° on the law's own model, with the preview and the planner's command kept
+    after every step."""
+    rows = []
+    orig = law.step
+
+    def step(cmd, fin, sw, *a):
+        out = orig(cmd, fin, sw, *a)
+        ap = law.approach
+        creeping = ap is not None and ap.active and ap.creeping
+        rows.append((law._alpha.copy(), law._plan_cmd_prev, creeping))
+        return out
+
+    law.step = step
+    nominal_loop(law, cfg, lambda t: 0.0, 1.2, x0=30.0)
+    return rows
+
+
+def test_final_approach_preview_creeps_and_stops_at_the_target(cfg):
+    """While the command creeps, the preview extrapolates it at the creep rate (its end runs
+    ahead of the planner's command) and never past the target."""
+    rows = _park_on_the_nominal_model(build_eso_mpc(cfg), cfg)
+    creeping = [(p, c) for p, c, cr in rows if cr]
+    assert len(creeping) > 20
+    for preview, cmd in creeping:
+        assert preview.min() >= -1e-9  # not past the target (0°)
+        assert preview[-1] < cmd - 1e-4  # extrapolated towards it, not held at the command
+    assert min(p.min() for p, _, _ in rows) >= -1e-9
+
+
+def test_final_approach_leaves_a_ramp_towards_zero_alone(cfg):
+    """A command moving towards 0° (20°/s from 30°, then held at 0°) is no jump: the same
+    set-points as with the approach off."""
+    off = load_controller_config(overrides=["mpc.td.approach_hold_back_deg=0"])
+    ramp = lambda t: max(0.0, 30.0 - 20.0 * t)  # noqa: E731
+    _, on = nominal_loop(build_eso_mpc(cfg), cfg, ramp, 2.0, x0=30.0)
+    _, plain = nominal_loop(build_eso_mpc(off), off, ramp, 2.0, x0=30.0)
+    assert on == pytest.approx(plain, abs=1e-12)
+
+
+def test_final_approach_is_cleared_by_a_reset(cfg):
+    law = build_eso_mpc(cfg)
+    law.reset(math.radians(30.0), 0.0)
+    law.step(0.0, math.radians(30.0), 0.0)
+    assert law.approach.active
+    law.reset(math.radians(10.0), 0.0)
+    assert not law.approach.active and math.isnan(law.approach.target)
+    law.step(math.radians(10.0), math.radians(10.0), 0.0)  # already there: nothing held back
+    assert not law.approach.active
+
+
+def test_final_approach_settings_that_cannot_work_are_refused():
+    bad = load_controller_config(overrides=["mpc.td.approach_rate_deg_s=100"])
+    with pytest.raises(ValueError, match=r"mpc\.td\.approach_\*: the creep's stopping distance"):
+        build_eso_mpc(bad)

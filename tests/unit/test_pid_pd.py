@@ -154,6 +154,21 @@ def test_fin_servo_gives_a_plain_law_the_held_fin_sample_unflagged():
         assert a == b
 
 
+def test_fin_servo_lets_an_eso_at_ts_correct_on_a_held_sample():
+    """With the ESO at Ts (``mpc.eso.rate: fin_loop``) the fin step's correction is the
+    period's only one: a held sample there is corrected on, as a fresh one would be."""
+    cfg = load_controller_config(overrides=["mpc.eso.rate=fin_loop"])
+    fresh, held = build_fin_servo("mpc", cfg), build_fin_servo("mpc", cfg)
+    for servo in (fresh, held):
+        servo.reset(0.1, 0.0)
+    for k in range(20):
+        fin = 0.1 + 1e-4 * (k // 2)  # every other tick brings no new sample
+        a = fresh.tick(0.2, fin, 0.01)
+        b = held.tick(0.2, fin, 0.01, k % 2 == 0)
+        assert a == pytest.approx(b, abs=1e-12)
+    assert held.law.eso.x1 == pytest.approx(fresh.law.eso.x1, abs=1e-15)
+
+
 def test_fin_servo_refuses_non_integer_rate_ratio():
     cfg = load_controller_config(overrides=["fin_loop_period_s=0.0025", "base_tick_s=0.001"])
     with pytest.raises(ValueError, match="whole multiple"):

@@ -156,70 +156,103 @@ def test_preview_with_a_moving_command_equals_stepping_the_planner(kinematic):
     assert r == 0.0  # the command reached its limit inside the preview
 
 
-def test_preview_stops_a_moving_command_at_the_stop():
+@pytest.mark.parametrize("margin", [0.0, 0.004])
+def test_preview_stops_a_moving_command_at_the_stop(margin):
     """With ``command_stop_rad`` the extrapolated command ends there (in the direction of its
-    rate): the preview equals one with the command clamped at the stop by hand."""
+    rate; within ``command_stop_margin_rad`` of it, it is the stop, held): the preview
+    equals one with the command clamped at the stop by hand."""
     n = 40
     td = TrackingDifferentiator(14.0, TS, rate_limit_rad_s=1.0, h0=1.5 * TS, kinematic=False)
     td.reset(0.0, 0.0)
     for rate, stop in ((0.5, 0.02), (-0.5, -0.03)):
         a, w, acc = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n)
-        td.preview(0.0, a, w, acc, rate, math.inf, stop)
+        td.preview(0.0, a, w, acc, rate, math.inf, stop, margin)
         # by hand: the planner tracking c(j) = clamp(j·Ts·rate), with the rate as its z2 shift
         x1, x2, c, r = 0.0, 0.0, 0.0, rate
+        trigger = stop - math.copysign(margin, rate)
         for j in range(n):
             x1, x2, _ = td._advance(x1, x2, c, r)
             assert (a[j + 1], w[j + 1]) == pytest.approx((x1, x2), abs=1e-15)
             c += TS * r
-            if r != 0.0 and (c - stop) * r > 0.0:
+            if r != 0.0 and (c - trigger) * r > 0.0:
                 c, r = stop, 0.0
         assert abs(a[-1]) <= abs(stop) + 1e-3  # the plan does not run away past the stop
 
 
+DEG = math.pi / 180.0
+
+
+def approach(min_jump_deg: float = 1.0) -> FinalApproach:
+    """The defaults: hold back 0.5°, creep at 3°/s from 0.5° before, end 0.05° short."""
+    return FinalApproach(0.5 * DEG, 3.0 * DEG, 0.5 * DEG, 0.05 * DEG, min_jump_deg * DEG)
+
+
 def test_final_approach_holds_back_a_jump_towards_zero_and_creeps_onto_it():
-    deg = math.radians
-    ap = FinalApproach(deg(0.5), deg(3.0), deg(0.5))
+    ap = approach()
     # park from 30°: held back 0.5° short of 0° while the plan is far away
-    assert ap.command(0.0, True, deg(30.0), TS) == pytest.approx(deg(0.5))
+    assert ap.command(0.0, 30.0 * DEG, TS) == pytest.approx(0.5 * DEG)
     assert ap.active
-    assert ap.command(0.0, False, deg(20.0), TS) == pytest.approx(deg(0.5))
-    # within 0.5° of the held-back point: the command creeps at 3°/s, reaching 0° in 1/6 s,
-    # and goes on creeping wherever the plan is
-    cmds = [ap.command(0.0, False, deg(0.9 if k == 0 else 5.0), TS) for k in range(40)]
-    steps = np.diff([deg(0.5), *cmds])
-    assert steps[:33] == pytest.approx(-deg(3.0) * TS)
-    assert cmds[-1] == 0.0 and not ap.active
-    assert ap.command(0.0, False, 0.0, TS) == 0.0
+    assert ap.command(0.0, 20.0 * DEG, TS) == pytest.approx(0.5 * DEG)
+    # within 0.5° of the held-back point: the command creeps at 3°/s and, once within the
+    # 0.05° stopping distance, is the target; it goes on creeping wherever the plan is
+    cmds = [ap.command(0.0, (0.9 if k == 0 else 5.0) * DEG, TS) for k in range(40)]
+    steps = np.diff([0.5 * DEG, *cmds])
+    n = round((0.5 - 0.05) / (3.0 * TS))  # creep steps before the end
+    assert steps[: n - 1] == pytest.approx(-3.0 * DEG * TS)
+    assert cmds[n - 1] == 0.0 and cmds[-1] == 0.0 and not ap.active
 
 
 @pytest.mark.parametrize(
-    ("target", "plan", "jump"),
+    ("previous", "target", "plan"),
     [
-        (40.0, 0.0, True),  # away from 0°: the moment brakes the fin itself
-        (-10.0, 30.0, True),  # across 0°
-        (43.0, -43.0, True),  # across 0°, same magnitude
-        (10.0, 10.3, False),  # a moving command
-        (0.0, 0.0, True),  # already there
+        (None, 40.0, 0.0),  # away from 0°: the moment brakes the fin itself
+        (None, -10.0, 30.0),  # across 0°
+        (None, 43.0, -43.0),  # across 0°, same magnitude
+        (10.2, 10.0, 10.3),  # a moving command (0.2° per step)
+        (None, 0.0, 0.0),  # already there
+        (None, 10.0, 10.6),  # a jump smaller than the 1° minimum
     ],
 )
-def test_final_approach_passes_other_moves_unchanged(target, plan, jump):
-    deg = math.radians
-    ap = FinalApproach(deg(0.5), deg(3.0), deg(0.5))
-    assert ap.command(deg(target), jump, deg(plan), TS) == deg(target)
+def test_final_approach_passes_other_moves_unchanged(previous, target, plan):
+    ap = approach()
+    if previous is not None:
+        assert ap.command(previous * DEG, plan * DEG, TS) == previous * DEG
+    assert ap.command(target * DEG, plan * DEG, TS) == target * DEG
     assert not ap.active
 
 
-def test_final_approach_short_move_and_new_target():
-    deg = math.radians
-    ap = FinalApproach(deg(0.5), deg(3.0), deg(0.5))
+def test_final_approach_ignores_a_command_stream_towards_zero():
+    """A command in frames (0.3° per step towards 0°: faster than the pump follows in one
+    step, but below the minimum jump) never engages it."""
+    ap = approach()
+    for k in range(60):
+        target = (20.0 - 0.3 * k) * DEG
+        assert ap.command(target, target + 0.5 * DEG, TS) == target
+        assert not ap.active
+
+
+def test_final_approach_short_move_a_new_target_and_reset():
+    ap = approach(min_jump_deg=0.0)
     # a move shorter than the hold-back is held back by its own length: it creeps all the way
-    assert ap.command(deg(10.0), True, deg(10.2), TS) == pytest.approx(deg(10.2 - 3.0 * TS))
-    # a new set-point ends the approach to the old one
-    assert ap.command(deg(20.0), True, deg(10.2), TS) == deg(20.0) and not ap.active
+    assert ap.command(10.0 * DEG, 10.2 * DEG, TS) == pytest.approx((10.2 - 3.0 * TS) * DEG)
+    # a small change of the set-point while it runs ends it
+    ap = approach()
+    ap.command(0.0, 30.0 * DEG, TS)
+    assert ap.active
+    assert ap.command(0.2 * DEG, 29.0 * DEG, TS) == 0.2 * DEG and not ap.active
+    # after a reset the next set-point is compared with the planned angle
+    ap.command(0.0, 30.0 * DEG, TS)
+    ap.reset()
+    assert not ap.active and math.isnan(ap.target)
+    assert ap.command(0.0, 30.0 * DEG, TS) == pytest.approx(0.5 * DEG)
 
 
 def test_final_approach_refuses_bad_settings():
-    with pytest.raises(ValueError, match="hold-back"):
+    with pytest.raises(ValueError, match="hold-back > 0"):
         FinalApproach(0.0, 0.05, 0.01)
-    with pytest.raises(ValueError, match="rate"):
+    with pytest.raises(ValueError, match="creep rate > 0"):
         FinalApproach(0.01, 0.0, 0.01)
+    with pytest.raises(ValueError, match="stopping distance"):
+        FinalApproach(0.01, 0.05, 0.01, end_rad=0.02)
+    with pytest.raises(ValueError, match="must be >= 0"):
+        FinalApproach(0.01, 0.05, -0.01)

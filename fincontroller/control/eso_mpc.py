@@ -10,7 +10,8 @@ Per fin-loop step k:
    target) — then advance the planner one step. While the command is held the previous
    preview (and stacked reference) is shifted by one step instead;
 2. ESO (eq. 30): prediction over the period just ended with the measured, saturated
-   swashplate angle, then correction with the newest fin angle. With ``observer_substeps``
+   swashplate angle, then correction with the newest fin angle (not on a held sample,
+   ``fin_fresh`` False, when the ESO runs at the base tick). With ``observer_substeps``
    > 1 (``mpc.eso.rate: base_tick``) eq. 30 runs at Ts/``observer_substeps`` on every base
    tick's samples: :meth:`EsoMpcLaw.observe` does the sub-steps between fin steps, the fin
    step the last one (sub-steps nobody observed are predicted without correction);
@@ -311,7 +312,10 @@ class EsoMpcLaw:
                     rate = ap.direction * ap.rate_rad_s
                 stop = target
                 margin = ap.end_rad
-        if stop != stop and self.command_feedforward:  # NaN: no final approach this step
+        # NaN: no final approach this step. The step on which a new target ends an approach
+        # still counts as one (``was_active``): its command-difference rate is not used, so a
+        # moving command gets its feed-forward from the next step on.
+        if stop != stop and self.command_feedforward:
             rate = (cmd - self._plan_cmd_prev) / self.ts_s
             if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
                 rate = 0.0  # faster than the pump can follow: a set-point jump, hold it

@@ -9,7 +9,7 @@ gets the samples of the ticks between its fin steps too. No harness-specific bra
 
 from __future__ import annotations
 
-from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry, ObservingLaw
+from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry
 from fincontroller.control.swashplate import SwashplatePD
 
 
@@ -51,8 +51,9 @@ class FinServo:
         self._observe = law.observe if substeps > 1 else None
         # Only an observer with sub-steps between fin steps may skip a held sample's
         # correction; with one correction per Ts (``observer_substeps`` 1) the fin step
-        # corrects on the newest sample, held or not, as it always did.
-        self._knows_freshness = substeps > 1 and isinstance(law, ObservingLaw)
+        # corrects on the newest sample, held or not, as it always did. A law with sub-steps
+        # is an ObservingLaw: its step() takes ``fin_fresh`` as its observe() does.
+        self._knows_freshness = substeps > 1
         self.law = law
         self.pd = pd
         self.decimation = decimation

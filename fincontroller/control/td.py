@@ -191,6 +191,10 @@ class TrackingDifferentiator:
         acc_out[:n] = acc_list
 
 
+#: Tolerance of the final approach's start test against the planner's rounding [rad]
+_ROUNDING_RAD = 1e-9
+
+
 class FinalApproach:
     """Held-back final approach for a set-point jump towards the streamline (docs/tuning.md).
 
@@ -206,7 +210,10 @@ class FinalApproach:
     part onto the target at the creep rate, so the braking error ends before it. Moves away
     from 0° (where the moment brakes the fin itself), moves across it, and a moving command
     (changes below ``min_jump_rad`` per step, also a command stream in 10 ms frames) are
-    passed on unchanged; such a change while the approach runs ends it.
+    passed on unchanged. While the approach runs, such a small change that leaves the target
+    between the plan and 0° (jitter or re-quantisation of a held set-point) moves the target
+    and the approach goes on, with no more held back than is left to go; any other change
+    ends it.
     """
 
     __slots__ = (
@@ -249,7 +256,8 @@ class FinalApproach:
     @staticmethod
     def stopping_distance(rate_rad_s: float, r0: float, h0: float) -> float:
         """Distance in which fhan (eq. 21) stops a plan moving at ``rate_rad_s`` onto a held
-        target: ω²/(2·r0) braking plus 2·h0·ω for its look-ahead y = z1 + h0·z2. Measured at
+        target: ω²/(2·r0) braking plus 2·h0·ω, twice the look-ahead h0·ω of y = z1 + h0·z2
+        (the factor 2 is a measured margin, not derived). Measured at
         r0 800°/s², h0 = 1.5·Ts: at 3°/s the law's plan then stays short of the target (with
         the command run onto it, it passes by 0.025°); at 10°/s it still passes by 0.001°."""
         return rate_rad_s * rate_rad_s / (2.0 * r0) + 2.0 * h0 * rate_rad_s
@@ -275,20 +283,29 @@ class FinalApproach:
         """
         if target_rad != self.target:
             previous = self.target if self.target == self.target else plan_rad  # NaN: reset
-            self.remaining_rad = 0.0
-            self.creeping = False
+            jump = abs(target_rad - previous) >= self.min_jump_rad
+            towards_zero = target_rad * plan_rad >= 0.0 and abs(target_rad) < abs(plan_rad)
             if (
-                abs(target_rad - previous) >= self.min_jump_rad
-                and target_rad * plan_rad >= 0.0
-                and abs(target_rad) < abs(plan_rad)
+                self.remaining_rad > 0.0
+                and not jump
+                and towards_zero
+                and self.direction * (target_rad - plan_rad) > 0.0
             ):
-                self.direction = 1.0 if target_rad > plan_rad else -1.0
-                self.remaining_rad = min(self.hold_back_rad, abs(target_rad - plan_rad))
+                # a small change of the approached set-point: go on towards the new value
+                self.remaining_rad = min(self.remaining_rad, abs(target_rad - plan_rad))
+            else:
+                self.remaining_rad = 0.0
+                self.creeping = False
+                if jump and towards_zero:
+                    self.direction = 1.0 if target_rad > plan_rad else -1.0
+                    self.remaining_rad = min(self.hold_back_rad, abs(target_rad - plan_rad))
             self.target = target_rad
         if self.remaining_rad > 0.0:
             if not self.creeping:
                 held = target_rad - self.direction * self.remaining_rad
-                self.creeping = self.direction * (held - plan_rad) <= self.start_rad
+                # the planner settles on the held point only to rounding (it may stay 1e-16
+                # rad beyond it): a start distance of 0 must still start the creep
+                self.creeping = self.direction * (held - plan_rad) <= self.start_rad + _ROUNDING_RAD
             if self.creeping:
                 r = self.remaining_rad - self.rate_rad_s * ts
                 self.remaining_rad = r if r > self.end_rad else 0.0

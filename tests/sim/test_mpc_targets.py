@@ -10,10 +10,14 @@ suite records the failure honestly and turns red if they start passing unnoticed
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import pytest
 
 from fincontroller.control.registry import build_fin_servo
 from fincontroller.controller_config import load_controller_config
+from hil.scenarios import Step, get_scenario
 from hil.sim import simulate
 from hil.targets import VARIANTS
 
@@ -109,6 +113,22 @@ def test_park_at_double_leakage_needs_the_final_approach(noise):
     m_on = simulate("park", "mpc", plant_overrides=plant, noise_deg=noise).metrics
     assert m_off.metrics["overshoot_pct"] > 0.5
     assert m_on["overshoot_pct"] <= 0.5 and m_on["steady_state_error_deg"] <= 0.1
+
+
+def test_park_final_approach_survives_a_small_set_point_change():
+    """A 0.02° change of the set-point during the approach (jitter or re-quantisation of a
+    held command) keeps the approach going: at pump leakage ×2 the fin stays within 0.5 %
+    of the 30° move past 0° (before: the approach ended there and the fin overshot 0.74 %,
+    as with the approach off)."""
+    base = get_scenario("park")
+    (move,) = base.steps
+    for t_change in (0.3, 0.4, 0.5):
+        sc = dataclasses.replace(base, name="park-jitter", steps=(move, Step(t_change, 0.0, 0.02)))
+        r = simulate(sc, "mpc", plant_overrides=VARIANTS["leakage-x2"])
+        fin_deg = np.degrees(r.trace["fin_rad"])
+        overshoot_pct = max(0.0, -fin_deg.min()) / 30.0 * 100.0
+        assert overshoot_pct <= 0.5, (t_change, overshoot_pct)
+        assert abs(fin_deg[-1] - 0.02) <= 0.1
 
 
 def test_table2_mpc_faster_than_both_pids_without_overshoot():

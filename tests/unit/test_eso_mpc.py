@@ -325,7 +325,8 @@ def test_final_approach_is_cleared_by_a_reset(cfg):
     assert law.approach.active
     law.reset(math.radians(10.0), 0.0)
     assert not law.approach.active and math.isnan(law.approach.target)
-    law.step(math.radians(10.0), math.radians(10.0), 0.0)  # already there: nothing held back
+    # already there: nothing held back (a target at the plan never engages, reset or not)
+    law.step(math.radians(10.0), math.radians(10.0), 0.0)
     assert not law.approach.active
 
 

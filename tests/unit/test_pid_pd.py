@@ -143,7 +143,8 @@ def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
 def test_fin_servo_gives_a_plain_law_the_held_fin_sample_unflagged():
     """A law without an observer at the tick (the PIDs) is not told that a fin sample is a
     held one: it gets the held value, with the three arguments of ``FinAngleLaw.step``, and
-    returns what it returns for a fresh one."""
+    returns what it returns for a fresh one. (Passing it the flag would raise a TypeError:
+    the PID's step takes three arguments.)"""
     cfg = load_controller_config()
     fresh, held = build_fin_servo("pid1", cfg), build_fin_servo("pid1", cfg)
     for servo in (fresh, held):

@@ -235,16 +235,46 @@ def test_final_approach_short_move_a_new_target_and_reset():
     ap = approach(min_jump_deg=0.0)
     # a move shorter than the hold-back is held back by its own length: it creeps all the way
     assert ap.command(10.0 * DEG, 10.2 * DEG, TS) == pytest.approx((10.2 - 3.0 * TS) * DEG)
-    # a small change of the set-point while it runs ends it
+    # a jump to a new target nearer to 0° while it runs: held back from the new target
     ap = approach()
     ap.command(0.0, 30.0 * DEG, TS)
     assert ap.active
-    assert ap.command(0.2 * DEG, 29.0 * DEG, TS) == 0.2 * DEG and not ap.active
+    assert ap.command(5.0 * DEG, 29.0 * DEG, TS) == pytest.approx(5.5 * DEG) and ap.active
     # after a reset the next set-point is compared with the planned angle
     ap.command(0.0, 30.0 * DEG, TS)
     ap.reset()
     assert not ap.active and math.isnan(ap.target)
     assert ap.command(0.0, 30.0 * DEG, TS) == pytest.approx(0.5 * DEG)
+
+
+def test_final_approach_follows_a_small_change_on_its_path():
+    """A change below the minimum jump while the approach runs (jitter of a held set-point)
+    moves the target; the approach goes on unless the change takes the target across 0°,
+    beyond the plan, or away from it."""
+    ap = approach()
+    ap.command(0.0, 30.0 * DEG, TS)
+    assert ap.command(0.02 * DEG, 29.0 * DEG, TS) == pytest.approx(0.52 * DEG) and ap.active
+    # no more held back than is left to go: the plan 0.3° from the new target
+    assert ap.command(0.0, 0.3 * DEG, TS) == pytest.approx(0.3 * DEG - 3.0 * DEG * TS)
+    assert ap.active and ap.creeping
+    # across 0° it ends
+    assert ap.command(-0.02 * DEG, 0.28 * DEG, TS) == -0.02 * DEG and not ap.active
+    # so does a change away from 0°, beyond the plan
+    ap = approach()
+    ap.command(0.0, 30.0 * DEG, TS)
+    ap.command(0.0, 0.3 * DEG, TS)
+    assert ap.active
+    assert ap.command(0.4 * DEG, 0.3 * DEG, TS) == 0.4 * DEG and not ap.active
+
+
+def test_final_approach_creeps_with_a_start_distance_of_zero():
+    """The planner settles on the held-back point only to rounding, possibly a hair beyond
+    it: a start distance of 0 must still start the creep there."""
+    ap = FinalApproach(0.5 * DEG, 3.0 * DEG, 0.0, 0.05 * DEG, 1.0 * DEG)
+    assert ap.command(0.0, 30.0 * DEG, TS) == pytest.approx(0.5 * DEG)
+    assert not ap.creeping
+    assert ap.command(0.0, 0.5 * DEG + 1e-16, TS) == pytest.approx((0.5 - 3.0 * TS) * DEG)
+    assert ap.creeping
 
 
 def test_final_approach_refuses_bad_settings():

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from fincontroller.settings import bounded
+from fincontroller.settings import ConfigError, bounded
 
 DEG = math.pi / 180.0
 
@@ -123,7 +123,9 @@ class MpcConfig:
     """ESO-based MPC (eq. 23–38): horizon, weights, swashplate increment limit, TD, ESO, QP."""
 
     horizon: int = bounded(20, min=1, max=200)
-    q_angle: float = bounded(1.0e4, min=0.0, doc="Q on α_f − α*_fr [1/rad²]")
+    q_angle: float = bounded(
+        1.0e4, min=0.0, min_exclusive=True, doc="Q on α_f − α*_fr [1/rad²] (0: no stabilising S)"
+    )
     q_rate: float = bounded(1.0e2, min=0.0, doc="Q on ω_f − ω*_fr [s²/rad²]")
     r: float = bounded(1000.0, min=0.0, min_exclusive=True, doc="R on ū [1/rad²]")
     p: float = bounded(1000.0, min=0.0, min_exclusive=True, doc="P on Φ·v̄ [1/rad²]")
@@ -146,6 +148,14 @@ class ControllerConfig:
     pid_presets: dict[str, PidPreset] = field(default_factory=dict)
     mpc: MpcConfig | None = None
     model: ModelConfig = field(default_factory=lambda: ModelConfig())
+
+    def __post_init__(self) -> None:
+        ratio = self.fin_loop_period_s / self.base_tick_s
+        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                f"base_tick_s: {self.base_tick_s} s does not divide fin_loop_period_s "
+                f"{self.fin_loop_period_s} s into a whole number of ticks (ratio {ratio:.6g})"
+            )
 
     @property
     def swash_limit_rad(self) -> float:

@@ -190,6 +190,7 @@ class EsoMpcLaw:
             disturbance_estimate=self.eso.d,
             qp_fallbacks=sv.fallbacks,
             estimator_resets=self._estimator_resets,
+            rejected_inputs=self.telemetry.rejected_inputs,
         )
 
     def _predict_unobserved(self, count: int) -> None:
@@ -284,13 +285,15 @@ class EsoMpcLaw:
             and math.isfinite(fin_angle_rad)
             and math.isfinite(swash_angle_rad)
         ):
-            # Nothing trustworthy to act on: hold the set-point, count it as a failure. The
-            # observer's clock still runs: the period's sub-steps are predicted only.
+            # Nothing trustworthy to act on: hold the set-point, count it as a failure (and a
+            # rejected input). The observer's clock still runs: the period's sub-steps are
+            # predicted only.
             self._predict_unobserved(self.observer_substeps - self._observed)
             sv.fallbacks += 1
             sv.failures_in_row += 1
             tel.qp_fallbacks = sv.fallbacks
             tel.qp_failures_in_row = sv.failures_in_row
+            tel.rejected_inputs += 1
             return self._u_prev
         lim = self.fin_limit_rad
         cmd = lim if command_rad > lim else (-lim if command_rad < -lim else command_rad)

@@ -72,6 +72,10 @@ def controllable_basis(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.nd
     return u[:, :rank]
 
 
+#: the closed-loop spectral radius of the terminal weight's gain must stay below 1 − this
+STABILITY_MARGIN = 1e-6
+
+
 def terminal_weight(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> TerminalWeight:
     """S of S = AᵀSA + Q − AᵀSB(R + BᵀSB)⁻¹BᵀSA on the stabilisable part, verified."""
     t = controllable_basis(a, b)
@@ -84,8 +88,10 @@ def terminal_weight(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) 
     radius = float(np.max(np.abs(np.linalg.eigvals(ac - bc @ gain))))
     resid = ac.T @ sc @ ac + qc - ac.T @ sc @ bc @ gain - sc
     rel = float(np.max(np.abs(resid)) / max(1.0, float(np.max(np.abs(sc)))))
-    if not radius < 1.0:
-        raise ValueError(f"Riccati terminal weight is not stabilising (radius {radius:.6f})")
+    if not radius < 1.0 - STABILITY_MARGIN:
+        # (a radius of 1 to rounding, e.g. a weight that leaves a mode out of the cost, is no
+        # stabilising solution either)
+        raise ValueError(f"Riccati terminal weight is not stabilising (radius {radius:.12f})")
     if rel > 1e-6:
         raise ValueError(f"Riccati equation not solved accurately (residual {rel:.2e})")
     s = t @ sc @ t.T

@@ -71,7 +71,9 @@ class FinPid:
         self._sum = 0.0
         self._d = 0.0
         self._e_prev = 0.0
-        self.telemetry = FinLoopTelemetry(planned_reference_rad=fin_angle_rad)
+        self.telemetry = FinLoopTelemetry(
+            planned_reference_rad=fin_angle_rad, rejected_inputs=self.telemetry.rejected_inputs
+        )
 
     @property
     def integral_rad_s(self) -> float:
@@ -79,7 +81,14 @@ class FinPid:
         return self._sum
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
+        """One fin-loop step of eq. 42. A non-finite command or fin angle holds the last
+        set-point and the state (integral, derivative), and is counted in
+        ``telemetry.rejected_inputs``."""
         e = command_rad - fin_angle_rad
+        t = self.telemetry
+        if not math.isfinite(e):
+            t.rejected_inputs += 1
+            return t.swash_setpoint_rad
         s = self._sum + e * self.ts_s
         lim = self._i_lim
         self._sum = lim if s > lim else (-lim if s < -lim else s)
@@ -93,7 +102,6 @@ class FinPid:
         u = umax if u > umax else (-umax if u < -umax else u)
         if not math.isfinite(u):
             u = 0.0
-        t = self.telemetry
         t.planned_reference_rad = command_rad
         t.swash_setpoint_rad = u
         return u

@@ -9,6 +9,7 @@ current [A] (the amplifier of eq. 7 is folded into the gains), clipped to ±curr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -43,8 +44,14 @@ class SwashplatePD:
         self.output_a = 0.0
 
     def step(self, setpoint_rad: float, swash_angle_rad: float) -> float:
+        """One base tick of eq. 39: the valve current [A]. A non-finite set-point or angle
+        gives a neutral valve (0 A) and leaves the state as it was, so that one bad sample
+        does not stay in the derivative; the harness counts and faults it."""
         g = self.gains
         e = setpoint_rad - swash_angle_rad
+        if not math.isfinite(e):
+            self.output_a = 0.0
+            return 0.0
         self._d = g.beta * self._d + g.kd_a_s_per_rad * (1.0 - g.beta) * (e - self._e_prev) / g.ts_s
         self._e_prev = e
         u = g.kp_a_per_rad * e + self._d

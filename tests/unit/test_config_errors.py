@@ -63,6 +63,11 @@ def test_every_plant_parameter_has_unit_and_source():
         ("swash_pd=1", "swash_pd: is a group"),
         ("mpc.td.approach_rate_deg_s=0", "mpc.td.approach_rate_deg_s: 0.0 is outside"),
         ("mpc.td.approach_hold_back_deg=-0.5", "mpc.td.approach_hold_back_deg: -0.5 is outside"),
+        # no angle weight: no stabilising terminal weight (the Riccati radius is 1 to rounding)
+        ("mpc.q_angle=0", "mpc.q_angle: 0.0 is outside"),
+        # the fin loop must be a whole number of base ticks (0 or 2.5 of them here)
+        ("base_tick_s=0.01", "base_tick_s: 0.01 s does not divide fin_loop_period_s 0.005 s"),
+        ("base_tick_s=0.002", "base_tick_s: 0.002 s does not divide fin_loop_period_s 0.005 s"),
     ],
 )
 def test_controller_config_errors_name_the_key(override, message):

@@ -209,6 +209,7 @@ def test_non_finite_inputs_never_raise_and_hold(cfg):
         u = law.step(0.2, bad, 0.05)
         assert u == u0
     assert law.telemetry.qp_fallbacks >= 2
+    assert law.telemetry.rejected_inputs == 2
     u = law.step(0.2, 0.1, 0.05)
     assert math.isfinite(u)
 

@@ -165,6 +165,17 @@ def test_fallback_taken_and_counted_on_forced_failure(mode):
     assert sv.failures_in_row == 0 and sv.fallbacks == 3
 
 
+def test_terminal_weight_refuses_a_radius_of_one_to_rounding():
+    """An angle weight of (almost) zero leaves the angle out of the cost: the Riccati gain's
+    closed loop keeps an eigenvalue at 1 (0.9999999999999981 in floating point with q_angle
+    0), which is no stabilising solution and is refused, not passed by ``< 1``."""
+    with pytest.raises(ValueError, match="not stabilising"):
+        make(q_angle=0.0)
+    with pytest.raises(ValueError, match="not stabilising"):
+        make(q_angle=1e-12)
+    assert make(q_angle=1.0)[1].terminal.closed_loop_radius < 1.0 - 1e-6
+
+
 def test_lagged_model_terminal_weight_and_closed_form():
     """With the swashplate lag in the model (x̄ ∈ R⁶, u = set-point) the same machinery holds."""
     _e, model = fin_model(P, TS, "zoh", swash_tau_s=0.010)

@@ -76,6 +76,36 @@ def test_pd_output_clipped_to_rated_current():
     assert pd.step(-1.0, 0.0) == -0.01
 
 
+def test_pd_gives_a_neutral_valve_on_a_non_finite_sample_and_keeps_its_state():
+    """One NaN sample must not stay in the derivative state: the valve is neutral for that
+    tick, and the next ticks are as if it had not come."""
+    gains = SwashPdGains(1.0, 0.01, 0.5, 0.001, current_limit_a=100.0)
+    clean, hit = SwashplatePD(gains), SwashplatePD(gains)
+    expected = [clean.step(0.1, 0.0), clean.step(0.1, 0.01), clean.step(0.1, 0.02)]
+    got = [hit.step(0.1, 0.0)]
+    for bad in ((0.1, math.nan), (math.inf, 0.0), (math.nan, math.nan)):
+        assert hit.step(*bad) == 0.0
+        assert hit.output_a == 0.0
+    got += [hit.step(0.1, 0.01), hit.step(0.1, 0.02)]
+    assert got == expected
+
+
+def test_pid_holds_its_set_point_on_a_non_finite_sample_and_counts_it():
+    """A NaN fin angle or command holds the last set-point and the state (before: the NaN
+    entered the integral and the output stayed 0 for good, uncounted)."""
+    clean, hit = pid(kp=1.0, ki=2.0, kd=0.01), pid(kp=1.0, ki=2.0, kd=0.01)
+    expected = [clean.step(0.1, 0.0, 0.0), clean.step(0.1, 0.02, 0.0), clean.step(0.1, 0.04, 0.0)]
+    first = hit.step(0.1, 0.0, 0.0)
+    assert hit.step(0.1, math.nan, 0.0) == first
+    assert hit.step(math.inf, 0.02, 0.0) == first
+    assert hit.telemetry.rejected_inputs == 2
+    assert math.isfinite(hit.integral_rad_s)
+    got = [first, hit.step(0.1, 0.02, 0.0), hit.step(0.1, 0.04, 0.0)]
+    assert got == expected
+    hit.reset(0.0, 0.0)
+    assert hit.telemetry.rejected_inputs == 2  # cumulative, as the MPC's counters
+
+
 def test_bad_beta_is_refused():
     with pytest.raises(ValueError):
         SwashplatePD(SwashPdGains(1.0, 0.0, 1.0, 0.001, 0.01))
@@ -171,9 +201,14 @@ def test_fin_servo_lets_an_eso_at_ts_correct_on_a_held_sample():
 
 
 def test_fin_servo_refuses_non_integer_rate_ratio():
-    cfg = load_controller_config(overrides=["fin_loop_period_s=0.0025", "base_tick_s=0.001"])
+    # the configuration refuses it at load (tests/unit/test_config_errors.py); the servo
+    # itself still does for laws built without it
+    with pytest.raises(ValueError, match="whole number of ticks"):
+        load_controller_config(overrides=["fin_loop_period_s=0.0025", "base_tick_s=0.001"])
+    law = pid()  # ts 0.01 s
+    pd = SwashplatePD(SwashPdGains(1.0, 0.0, 0.0, 0.004, current_limit_a=0.01))
     with pytest.raises(ValueError, match="whole multiple"):
-        build_fin_servo("pid1", cfg)
+        FinServo(law, pd)
 
 
 def test_unknown_controller_name():

@@ -99,6 +99,13 @@ class SupervisionSection:
     startup_grace_s: float = bounded(1.0, min=0.01, max=60.0)
     e2e_trip_consecutive: int = bounded(3, min=1, max=100)
     fin_range_deg: float = bounded(47.0, min=1.0, max=60.0)
+    swash_range_deg: float = bounded(
+        33.0,
+        min=1.0,
+        max=45.0,
+        doc="a swashplate sample beyond ±this is dropped and counted (implausible_samples); "
+        "if they persist, swash_sensor_timeout trips",
+    )
     fin_rate_limit_deg_s: float = bounded(150.0, min=1.0, max=10_000.0)
     out_of_range_consecutive: int = bounded(3, min=1, max=100)
     over_travel_deg: float = bounded(44.0, min=1.0, max=60.0)
@@ -266,6 +273,11 @@ def validate(cfg: ServiceConfig) -> None:
                 f"({pts[i].speed_kn:g} after {pts[i - 1].speed_kn:g})"
             )
     travel = cfg.supervision.over_travel_deg
+    if cfg.supervision.fin_range_deg <= travel:  # a reading beyond the travel is still plausible
+        raise ConfigError(
+            f"supervision.fin_range_deg: {cfg.supervision.fin_range_deg:g} must be above "
+            f"supervision.over_travel_deg ({travel:g})"
+        )
     for key, value in _mode_limits(cfg):
         if value >= travel:  # an accepted command would trip over_travel on arrival
             raise ConfigError(
@@ -275,6 +287,24 @@ def validate(cfg: ServiceConfig) -> None:
         raise ConfigError(f"controller.config: no such file: {cfg.controller.config}")
     if cfg.can.dbc is not None and not Path(cfg.can.dbc).is_file():
         raise ConfigError(f"can.dbc: no such file: {cfg.can.dbc}")
+
+
+def check_host(cfg: ServiceConfig) -> None:
+    """What the configuration names on this machine and must exist here: the socket's group.
+
+    Not part of :func:`validate`, so that a target's configuration can be loaded and checked
+    elsewhere (``--check`` and start-up run both).
+    """
+    group = cfg.service.socket_group
+    if group is not None:
+        import grp
+
+        try:
+            grp.getgrnam(group)
+        except KeyError:
+            raise ConfigError(
+                f"service.socket_group: no such group on this machine: {group!r}"
+            ) from None
 
 
 def controller_config(cfg: ServiceConfig) -> ControllerConfig:
@@ -326,6 +356,12 @@ def _check_mode_limits(cfg: ServiceConfig, ccfg: ControllerConfig) -> None:
             raise ConfigError(
                 f"{key}: {value:g} exceeds the controller's fin_limit_deg ({fin_lim:g})"
             )
+    swash = cfg.supervision.swash_range_deg
+    if swash <= ccfg.swash_limit_deg:  # the set-points' own range would be dropped
+        raise ConfigError(
+            f"supervision.swash_range_deg: {swash:g} must be above the controller's "
+            f"swash_limit_deg ({ccfg.swash_limit_deg:g})"
+        )
 
 
 def fin_servo(cfg: ServiceConfig, ccfg: ControllerConfig) -> FinServo:
@@ -366,6 +402,15 @@ def can_codec(cfg: ServiceConfig) -> Codec:
                 f"can.dbc: {cfg.can.dbc}: {name} has signals {', '.join(got)}; "
                 f"the loop needs {', '.join(want)}"
             )
+        # scaling may differ (the loop uses physical values); the unit it converts from not
+        for sig, ref_sig in zip(
+            codec.layouts[name].signals, ref.layouts[name].signals, strict=True
+        ):
+            if sig.unit != ref_sig.unit:
+                raise ConfigError(
+                    f"can.dbc: {cfg.can.dbc}: {name}.{sig.name} is in {sig.unit!r}; "
+                    f"the loop needs {ref_sig.unit!r}"
+                )
     return codec
 
 
@@ -403,6 +448,7 @@ def supervision_limits(cfg: ServiceConfig, cycle_time_s: Callable[[str], float])
         startup_grace_s=s.startup_grace_s,
         e2e_trip_consecutive=s.e2e_trip_consecutive,
         fin_range_rad=math.radians(s.fin_range_deg),
+        swash_range_rad=math.radians(s.swash_range_deg),
         fin_rate_limit_rad_s=math.radians(s.fin_rate_limit_deg_s),
         fin_sample_period_s=cycle_time_s("FinAngleSensor"),
         out_of_range_consecutive=s.out_of_range_consecutive,

@@ -159,6 +159,7 @@ STATUS_FIELDS = (
     "refused",
     "ccu_lost",
     "e2e_errors",
+    "implausible_samples",
     "bus_healthy",
     "stopping",
 )
@@ -344,6 +345,8 @@ class ControlLoop:
         self.ccu_lost = 0
         self.e2e_errors: dict[str, int] = dict.fromkeys(LOOP_INPUTS, 0)
         self.e2e_total = 0
+        self.implausible_samples = 0  # swashplate samples beyond supervision.swash_range_deg
+        self._swash_range_rad = self.sup.limits.swash_range_rad
         self._qp_iter_max = 0
         self.servo_errors = 0  # exceptions raised by the fin servo (each one a trip)
         self._estimator_resets_seen = 0
@@ -476,6 +479,7 @@ class ControlLoop:
         for _ in range(3):  # repeat: a lost frame must not leave the valve energised
             self.bus.send(self._valve.refill(self._valve_msg, 0, 0.0))
         self._send_status(NODE_STOPPING)
+        self._send_heartbeat(NODE_STOPPING)
         self._publish(self.clock.monotonic_ns())
         self.log.put(
             "loop_stopped",
@@ -610,6 +614,8 @@ class ControlLoop:
         t = self.ticks
         if t % self._status_every == 0:
             self._send_status(self._node_state())
+        if t % self._hb_every == 0:  # its own cycle, not only on ticks that send status
+            self._send_heartbeat(self._node_state())
         if t % self._diag_every == 0:
             self._send_diag()
         if t % self._publish_every == 0:
@@ -689,7 +695,13 @@ class ControlLoop:
                 x.fin_last_ns = now
                 x.fin_e2e_bad_in_row = 0
             elif fid == swash_id:
-                self.swash_rad = v[i_swash] * DEG
+                swash = v[i_swash] * DEG
+                if not abs(swash) <= self._swash_range_rad:
+                    # beyond the swashplate's travel: no sample (counted); if it persists the
+                    # swashplate sensor times out (swash_sensor_timeout, safe state)
+                    self.implausible_samples += 1
+                    continue
+                self.swash_rad = swash
                 x.swash_last_ns = now
                 x.swash_e2e_bad_in_row = 0
             elif fid == hpu_id:
@@ -867,13 +879,14 @@ class ControlLoop:
                 self.sup.bits(),
             )
         )
-        if self.ticks % self._hb_every == 0 or node_state == NODE_STOPPING:
-            uptime = (self.x.now_ns - self.start_ns) * 1e-9
-            self.bus.send(
-                self._heartbeat.refill(
-                    self._heartbeat_msg, node_state, uptime if uptime > 0 else 0.0
-                )
-            )
+
+    def _send_heartbeat(self, node_state: int) -> None:
+        if not self.cfg.service.can_status:
+            return
+        uptime = (self.x.now_ns - self.start_ns) * 1e-9
+        self.bus.send(
+            self._heartbeat.refill(self._heartbeat_msg, node_state, uptime if uptime > 0 else 0.0)
+        )
 
     def _send_diag(self) -> None:
         if not self.cfg.service.can_status:
@@ -930,6 +943,7 @@ class ControlLoop:
             b.refused = self.modes.refused
             b.ccu_lost = self.ccu_lost
             b.e2e_errors = self.e2e_total
+            b.implausible_samples = self.implausible_samples
             b.bus_healthy = self.bus.healthy
             b.stopping = self.stopping
         finally:  # even again even if a telemetry read raised: readers must not starve
@@ -976,6 +990,7 @@ class ControlLoop:
             "fault_counts": {f.name: f.count for f in self.sup.faults if f.count},
             "refused_requests": s["refused"],
             "e2e_errors": s["e2e_errors"],
+            "implausible_samples": s["implausible_samples"],
             "bus_healthy": bool(s["bus_healthy"]),
             "controller": self.cfg.controller.name,
             "loop": {

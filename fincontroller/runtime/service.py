@@ -72,6 +72,7 @@ def main(args: argparse.Namespace) -> int:
     # -- 1. configuration: nothing is opened before it is known to be valid
     from fincontroller.service_config import (
         can_codec,
+        check_host,
         controller_config,
         fin_servo,
         load_service_config,
@@ -82,6 +83,7 @@ def main(args: argparse.Namespace) -> int:
         ccfg = controller_config(cfg)
         servo = fin_servo(cfg, ccfg)  # the core's own checks (ESO, Riccati) are validation
         codec = can_codec(cfg)  # so is the DBC: parsed, every frame the loop uses present
+        check_host(cfg)  # the socket's group exists here
     except ConfigError as exc:
         print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG

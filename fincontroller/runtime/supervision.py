@@ -39,6 +39,7 @@ class Limits:
     startup_grace_s: float = 1.0
     e2e_trip_consecutive: int = 3
     fin_range_rad: float = math.radians(47.0)
+    swash_range_rad: float = math.radians(33.0)  # beyond: no sample (the loop drops it)
     fin_rate_limit_rad_s: float = math.radians(150.0)
     fin_sample_period_s: float = 0.001  # floor of the dt used for the rate check
     out_of_range_consecutive: int = 3

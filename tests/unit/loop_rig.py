@@ -35,6 +35,7 @@ class Script:
     send_hpu: bool = True
     send_ccu: bool = False
     fin_override_deg: float | None = None  # replaces the plant's fin angle
+    swash_override_deg: float | None = None  # replaces the plant's swashplate angle
     freeze_plant: bool = False
     corrupt_crc: dict[str, int] = field(default_factory=dict)  # name -> frames to corrupt
     repeat_counter: dict[str, int] = field(default_factory=dict)  # name -> frames to repeat
@@ -114,7 +115,12 @@ class Rig:
         if s.send_fin:
             self._send("FinAngleSensor", {"FinAngle": fin_deg})
         if s.send_swash:
-            self._send("SwashAngleSensor", {"SwashAngle": math.degrees(self.plant.swash)})
+            swash_deg = (
+                s.swash_override_deg
+                if s.swash_override_deg is not None
+                else math.degrees(self.plant.swash)
+            )
+            self._send("SwashAngleSensor", {"SwashAngle": swash_deg})
         if self.k % 10 == 0:
             if s.send_hpu:
                 self._send(

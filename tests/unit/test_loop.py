@@ -6,6 +6,7 @@ of that very tick is neutral; reset works only once the cause is gone.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Iterator
@@ -162,6 +163,52 @@ def test_fin_out_of_range_implausible_rate(rig: Rig) -> None:
     rig.clock.hooks.insert(0, lambda _d: setattr(rig.script, "fin_override_deg", next(values, 0.0)))
     trip_and_check(rig, "fin_out_of_range", 10)
     assert "over_travel" not in rig.status()["faults"]
+
+
+def test_a_swashplate_sample_beyond_its_travel_is_dropped_counted_and_times_out(
+    rig: Rig,
+) -> None:
+    """A frame with a good CRC and counter but a swashplate angle beyond ±33° (the pump's
+    travel is ±30°) is no sample: counted, not used; if they go on, the swashplate sensor
+    times out and the valve goes neutral (before: 40° went into the PD unnoticed)."""
+    active_rig(rig, 5.0)
+    values = iter([40.0])  # one implausible sample: counted, no trip
+    rig.clock.hooks.insert(
+        0, lambda _d: setattr(rig.script, "swash_override_deg", next(values, None))
+    )
+    rig.tick(5)
+    s = rig.status()
+    assert s["implausible_samples"] == 1 and rig.mode is Mode.LOCAL
+    assert abs(s["swash_deg"]) < 33.0
+    rig.clock.hooks.pop(0)
+    rig.script.swash_override_deg = -40.0
+    trip_and_check(rig, "swash_sensor_timeout", 10)
+    assert rig.status()["implausible_samples"] >= 3
+    assert abs(rig.status()["swash_deg"]) < 33.0  # the last plausible sample
+    rig.script.swash_override_deg = None
+    rig.tick(2)
+    assert rig.request("reset").accepted
+
+
+@pytest.mark.parametrize(("rate_hz", "fin_rate_hz"), [(1000, 200), (250, 50), (750, 150)])
+def test_heartbeat_keeps_its_dbc_cycle_at_any_loop_rate(rate_hz: int, fin_rate_hz: int) -> None:
+    """ControllerHeartbeat every 100 ms (its DBC cycle) whatever the loop rate; before, it
+    went out only on ticks that also sent status: every 200 ms at 250 Hz, 800 ms at 750 Hz."""
+    r = Rig([f"loop.rate_hz={rate_hz}", f"loop.fin_rate_hz={fin_rate_hz}"])
+    try:
+        beats: list[int] = []
+        ticks = 2 * rate_hz  # 2 s
+        for k in range(ticks):
+            r.tick()
+            while (msg := r.node.recv(timeout=0)) is not None:
+                name, _sig = r.node_codec.decode(msg)
+                if name == "ControllerHeartbeat":
+                    beats.append(k)
+        assert len(beats) in (19, 20, 21), beats
+        gaps = {b - a for a, b in itertools.pairwise(beats)}
+        assert gaps <= {round(0.1 * rate_hz) - 1, round(0.1 * rate_hz), round(0.1 * rate_hz) + 1}
+    finally:
+        r.close()
 
 
 def test_over_travel(rig: Rig) -> None:

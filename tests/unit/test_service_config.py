@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from fincontroller.service_config import (
+    check_host,
     controller_config,
     load_service_config,
     speed_limit_rad,
@@ -65,6 +66,9 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         (MINIMAL + "bogus: 1\n", [], "bogus: unknown key"),
         (MINIMAL, ["realtime.cpu_affinity=[-1]"], "realtime.cpu_affinity[0]"),
         (MINIMAL, ["realtime.cpu_affinity=[0, 100000000000000000000]"], "realtime.cpu_affinity[1]"),
+        # a plausibility limit at or inside the over-travel limit: readings of a fin that is
+        # still inside its travel would trip fin_out_of_range
+        (MINIMAL, ["supervision.fin_range_deg=44"], "supervision.fin_range_deg: 44 must be above"),
         (
             MINIMAL
             + "modes:\n  conventional_speed_limit:\n"
@@ -131,6 +135,23 @@ def test_mode_limits_at_or_beyond_over_travel_are_refused(tmp_path: Path) -> Non
                 "modes.zero_speed_limit_deg=29",
             ],
         )
+
+
+def test_a_socket_group_missing_on_this_machine_is_refused_by_the_host_check(
+    tmp_path: Path,
+) -> None:
+    cfg = load_service_config(write(tmp_path, MINIMAL), ["service.socket_group=no-such-group-fc"])
+    with pytest.raises(ConfigError, match=r"service.socket_group: no such group on this machine"):
+        check_host(cfg)
+    check_host(load_service_config(write(tmp_path, MINIMAL)))  # no group: nothing to check
+
+
+def test_swash_range_inside_the_controller_swash_limit_is_refused(tmp_path: Path) -> None:
+    """Else the loop would drop the samples of set-points the controller may command."""
+    cfg = load_service_config(write(tmp_path, MINIMAL), ["supervision.swash_range_deg=30"])
+    with pytest.raises(ConfigError, match=r"supervision.swash_range_deg: 30 must be above .*30"):
+        controller_config(cfg)
+    controller_config(load_service_config(write(tmp_path, MINIMAL)))  # 33 > 30: accepted
 
 
 def test_speed_limit_interpolates_and_holds(tmp_path: Path) -> None:

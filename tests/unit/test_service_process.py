@@ -124,6 +124,8 @@ def test_values_the_control_core_refuses_are_config_errors(
     [
         ("garbage\n", "Invalid syntax"),
         (None, "no message CcuCommand"),  # the packaged DBC without CcuCommand
+        # the loop converts the fin angle from degrees: radians would be 57x off
+        ("rad", "FinAngleSensor.FinAngle is in 'rad'; the loop needs 'deg'"),
     ],
 )
 def test_a_bad_dbc_is_a_config_error_naming_can_dbc(
@@ -131,6 +133,11 @@ def test_a_bad_dbc_is_a_config_error_naming_can_dbc(
 ) -> None:
     from fincontroller.can.codec import DBC_PATH
 
+    if dbc_text == "rad":
+        fin = ' SG_ FinAngle : 16|16@1- (0.002,0) [-60|60] "deg" LCU'
+        text = DBC_PATH.read_text()
+        assert fin in text
+        dbc_text = text.replace(fin, ' SG_ FinAngle : 16|16@1- (0.0001,0) [-1|1] "rad" LCU')
     if dbc_text is None:
         lines = DBC_PATH.read_text().splitlines()
         start = next(i for i, ln in enumerate(lines) if ln.startswith("BO_ 64 CcuCommand"))
@@ -153,6 +160,25 @@ def test_a_bad_dbc_is_a_config_error_naming_can_dbc(
         )
         assert r.returncode == 2, (extra, r.returncode, r.stdout, r.stderr)
         assert "configuration error: can.dbc:" in r.stderr and needle in r.stderr
+        assert not (tmp_path / "ctl.sock").exists()
+
+
+def test_a_socket_group_that_does_not_exist_is_a_config_error(tmp_path: Path) -> None:
+    """Before: --check said valid, and the run died with a KeyError traceback after opening
+    the bus, leaving the socket file behind."""
+    cfg = write_config(tmp_path)
+    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
+    for extra in (["--check"], []):
+        r = subprocess.run(
+            [*cmd, "--set", "service.socket_group=no-such-group-fc", *extra],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+            timeout=60,
+        )
+        assert r.returncode == 2, (extra, r.returncode, r.stdout, r.stderr)
+        assert "service.socket_group: no such group on this machine: 'no-such-group-fc'" in r.stderr
+        assert "Traceback" not in r.stderr
         assert not (tmp_path / "ctl.sock").exists()
 
 

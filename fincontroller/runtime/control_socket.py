@@ -75,6 +75,8 @@ class Dispatcher:
                 return self._submit(Request("reset"))
         except ValueError as exc:
             return _err(str(exc))
+        except RuntimeError as exc:  # StatusBoard.read: no consistent copy (loop stuck mid-write)
+            return _err(f"{cmd}: the loop state could not be read ({exc}); try again")
         return _err(f"unknown command {cmd!r} (status, faults, mode, authority, setpoint, reset)")
 
     def _submit(self, req: Request) -> dict[str, Any]:
@@ -83,11 +85,24 @@ class Dispatcher:
             return _err("the controller loop is not running (starting or stopping)")
         loop.submit(req)
         if not req.done.wait(self.answer_timeout_s):
-            req.cancelled = True  # not applied later behind the operator's back
-            if not req.done.is_set():
+            # Too slow. The loop claims a request by taking it off its queue (popleft) before
+            # it looks at it; we withdraw it with remove. Each is atomic on the deque, so
+            # exactly one side gets it, and the loop never waits for us.
+            try:
+                loop.requests.remove(req)
+            except (ValueError, IndexError):
+                pass  # the loop holds it and is applying it: wait for the real answer
+            else:
+                req.cancelled = True  # withdrawn: the loop never sees it
                 return _err(
                     f"the controller loop did not answer within {self.answer_timeout_s:g} s "
                     "(request dropped)"
+                )
+            if not req.done.wait(self.answer_timeout_s):
+                return _err(
+                    "the controller loop took the request but did not answer within "
+                    f"{2 * self.answer_timeout_s:g} s: it may still be applied "
+                    "(see finctl status)"
                 )
         out: dict[str, Any] = {
             "ok": req.accepted,
@@ -108,6 +123,7 @@ class _Handler(socketserver.StreamRequestHandler):
     server: _Server
 
     def handle(self) -> None:
+        skipping = False  # discarding the rest of an over-long line (already answered)
         while True:
             try:
                 line = self.rfile.readline(MAX_LINE + 1)
@@ -115,13 +131,19 @@ class _Handler(socketserver.StreamRequestHandler):
                 return
             if not line:
                 return
+            if skipping:
+                skipping = not line.endswith(b"\n")
+                continue
             if len(line) > MAX_LINE:
                 answer = _err(f"request longer than {MAX_LINE} bytes")
+                skipping = not line.endswith(b"\n")  # one answer per line, however long
             else:
                 try:
                     doc = json.loads(line)
                 except ValueError as exc:
                     answer = _err(f"not JSON: {exc}")
+                except RecursionError:
+                    answer = _err("not JSON: nested too deeply")
                 else:
                     answer = self.server.dispatcher.handle(doc)
             try:

@@ -6,13 +6,17 @@ import json
 import os
 import socket
 import stat
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
-from fincontroller.runtime.control_socket import ControlServer, Dispatcher
-from fincontroller.runtime.modes import Mode
+from fincontroller.runtime import control_socket
+from fincontroller.runtime.control_socket import MAX_LINE, ControlServer, Dispatcher
+from fincontroller.runtime.loop import Request
+from fincontroller.runtime.modes import Authority, Mode, ModeMachine
 
 try:  # tests/ as a package (tests/unit/__init__.py present) or tests/unit on sys.path
     from tests.unit.loop_rig import LiveRig, Rig
@@ -151,4 +155,193 @@ def test_loop_not_running_or_not_answering() -> None:
     assert not r["ok"] and "dropped" in r["error"]
     rig.tick()  # the loop runs again: the abandoned requests are not applied
     assert rig.loop.modes.authority.name == "REMOTE"
+    rig.close()
+
+
+class Conn:
+    """One raw connection: send bytes in arbitrary pieces, read answers line by line."""
+
+    def __init__(self, path: str) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(5)
+        self.sock.connect(path)
+        self.f = self.sock.makefile("rb")
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendall(data)
+
+    def answer(self) -> dict:
+        line = self.f.readline()
+        assert line, "the server closed the connection without an answer"
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.f.close()
+        self.sock.close()
+
+
+@pytest.fixture
+def idle_server(tmp_path: Path):
+    """A ControlServer in front of a Rig that nobody ticks (status/faults/bad input only)."""
+    rig = Rig()
+    srv = ControlServer(tmp_path / "idle.sock", rig.loop)
+    srv.start()
+    yield rig, str(srv.path)
+    srv.stop()
+    rig.close()
+
+
+def test_overlong_line_gets_exactly_one_answer(idle_server) -> None:
+    _, path = idle_server
+    status = json.dumps({"cmd": "status"}).encode()
+    c = Conn(path)
+    # the whole over-long line and the next request in one write
+    c.send(b"x" * (3 * MAX_LINE) + b"\n" + status + b"\n")
+    r = c.answer()
+    assert not r["ok"] and f"longer than {MAX_LINE}" in r["error"]
+    r = c.answer()
+    assert r["ok"] and "status" in r, r
+    # the over-long line arriving in pieces: its rest (in later reads) is still discarded
+    c.send(b"[" * (MAX_LINE + 10))
+    r = c.answer()  # answered as soon as the limit is passed
+    assert not r["ok"] and f"longer than {MAX_LINE}" in r["error"]
+    c.send(b"[" * (2 * MAX_LINE))
+    c.send(b"]" * 100 + b"\n" + status + b"\n")
+    r = c.answer()
+    assert r["ok"] and "status" in r, r
+    # just too long, ending in its newline: nothing more to discard, the next line counts
+    c.send(b" " * MAX_LINE + b"\n" + status + b"\n")
+    r = c.answer()
+    assert not r["ok"] and f"longer than {MAX_LINE}" in r["error"]
+    r = c.answer()
+    assert r["ok"] and "status" in r, r
+    # the longest accepted line (newline included)
+    c.send(status.ljust(MAX_LINE - 1) + b"\n")
+    r = c.answer()
+    assert r["ok"] and "status" in r, r
+    c.close()
+
+
+def test_deeply_nested_json_is_answered_and_connection_kept(idle_server) -> None:
+    _, path = idle_server
+    c = Conn(path)
+    c.send(b"[" * 3000 + b"\n")
+    r = c.answer()
+    assert not r["ok"] and "not JSON" in r["error"] and "nested" in r["error"]
+    c.send(b"[" * 2000 + b"]" * 2000 + b"\n")  # well-formed, but too deep
+    r = c.answer()
+    assert not r["ok"] and "nested" in r["error"]
+    c.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+    assert c.answer()["ok"]
+    c.close()
+
+
+def test_status_board_read_failure_is_answered_and_connection_kept(idle_server) -> None:
+    rig, path = idle_server
+    rig.loop.board.seq = 1  # as if the loop were stuck mid-write: no consistent read
+    c = Conn(path)
+    for cmd in ("status", "faults"):
+        c.send(json.dumps({"cmd": cmd}).encode() + b"\n")
+        r = c.answer()
+        assert not r["ok"] and "no consistent read" in r["error"], r
+    rig.loop.board.seq = 0
+    c.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+    assert c.answer()["ok"]
+    c.close()
+
+
+class _HookedDone(threading.Event):
+    """``req.done`` whose n-th ``wait`` first calls ``hook(n)``; a bool result from the hook
+    is returned instead of waiting (``False``: the asker's wait timed out)."""
+
+    def __init__(self, hook: Callable[[int], bool | None]) -> None:
+        super().__init__()
+        self.hook = hook
+        self.calls = 0
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.calls += 1
+        out = self.hook(self.calls)
+        return super().wait(timeout) if out is None else out
+
+
+def _hook_requests(monkeypatch: pytest.MonkeyPatch, hook: Callable[[int], bool | None]) -> None:
+    class HookedRequest(Request):
+        def __init__(self, kind: str, value: object = None) -> None:
+            super().__init__(kind, value)
+            self.done = _HookedDone(hook)
+
+    monkeypatch.setattr(control_socket, "Request", HookedRequest)
+
+
+def _race(monkeypatch: pytest.MonkeyPatch, later_wait: Callable[[threading.Event], bool | None]):
+    """The asker's first wait runs out exactly while the loop is applying the request (past
+    its cancel check, before its answer); ``later_wait(release)`` steers later waits, and
+    ``release`` lets the loop go on. Returns the answer and the rig after everything ran."""
+    rig = Rig()
+    rig.loop.running = True
+    rig.to_standby()
+    submitted, taken, release = threading.Event(), threading.Event(), threading.Event()
+    real = ModeMachine.request_authority
+
+    def slow_apply(self: ModeMachine, authority: Authority, source: object) -> object:
+        taken.set()  # the loop holds the request now
+        assert release.wait(5)
+        return real(self, authority, source)
+
+    def hook(n: int) -> bool | None:
+        if n == 1:
+            submitted.set()
+            assert taken.wait(5)
+            return False  # the asker's time-out fires now
+        return later_wait(release)
+
+    monkeypatch.setattr(ModeMachine, "request_authority", slow_apply)
+    _hook_requests(monkeypatch, hook)
+    d = Dispatcher(rig.loop, answer_timeout_s=1.0)
+    out: dict[str, dict] = {}
+    asker = threading.Thread(
+        target=lambda: out.update(r=d.handle({"cmd": "authority", "authority": "local"}))
+    )
+    asker.start()
+    assert submitted.wait(5)
+    ticker = threading.Thread(target=rig.tick)
+    ticker.start()
+    asker.join(5)
+    release.set()  # (for the old code, which answered without waiting for the loop)
+    ticker.join(5)
+    assert not asker.is_alive() and not ticker.is_alive()
+    return out["r"], rig
+
+
+def test_request_taken_by_loop_at_timeout_gets_the_real_answer(monkeypatch) -> None:
+    def later_wait(release: threading.Event) -> None:
+        release.set()  # the loop finishes applying while the asker waits for the answer
+        return None
+
+    r, rig = _race(monkeypatch, later_wait)
+    applied = rig.loop.modes.authority is Authority.LOCAL
+    if "dropped" in r.get("error", ""):
+        assert not applied, "reported dropped to the operator, but applied"
+    assert applied and r["ok"] and r["authority"] == "LOCAL", r
+    rig.close()
+
+
+def test_request_taken_by_loop_but_not_answered_is_not_reported_dropped(monkeypatch) -> None:
+    r, rig = _race(monkeypatch, lambda release: False)  # the second wait runs out too
+    assert not r["ok"] and "dropped" not in r["error"] and "may still be applied" in r["error"]
+    assert rig.loop.modes.authority is Authority.LOCAL  # as the operator was warned
+    rig.close()
+
+
+def test_dropped_request_is_withdrawn_and_never_applied(monkeypatch) -> None:
+    rig = Rig()
+    rig.loop.running = True  # but nobody ticks it
+    rig.to_standby()
+    _hook_requests(monkeypatch, lambda n: False)  # every wait times out at once
+    r = Dispatcher(rig.loop).handle({"cmd": "authority", "authority": "local"})
+    assert not r["ok"] and "dropped" in r["error"]
+    assert not rig.loop.requests  # withdrawn from the queue, not left behind for the loop
+    rig.tick()
+    assert rig.loop.modes.authority is Authority.REMOTE
     rig.close()

@@ -45,8 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from fincontroller.settings import ConfigError
+
     args = build_parser().parse_args(argv)
-    return int(args._main(args) or 0)
+    try:
+        return int(args._main(args) or 0)
+    except ConfigError as exc:  # a bad --set or --horizon of a bench: refused, nothing run
+        print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -36,9 +36,16 @@ BENCH_LIMITS = (
 )
 
 
+def _positive_seconds(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-hz", type=int, default=1000, help="base tick rate")
-    p.add_argument("--seconds", type=float, default=30.0, help="duration")
+    p.add_argument("--seconds", type=_positive_seconds, default=30.0, help="duration")
     p.add_argument("--controller", default=None, help="pid1 | pid2 | mpc (default: mpc if built)")
     p.add_argument(
         "--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",

@@ -79,6 +79,24 @@ def test_watch_refreshes(live: LiveRig) -> None:
     assert code == 0 and out.count("finctl watch") == 3
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["watch", "--count", "-1"], "--count: must be 0 (never stop) or more"),
+        (["watch", "--interval", "0"], "--interval: must be a positive number"),
+        (["watch", "--interval", "nan"], "--interval: must be a positive number"),
+    ],
+)
+def test_watch_refuses_bad_arguments_before_connecting(
+    tmp_path: Path, args: list[str], needle: str, capsys
+) -> None:
+    """Before: --count -1 never stopped. Refused by the parser: nothing is sent."""
+    with pytest.raises(SystemExit) as exc:
+        finctl.main(["--socket", str(tmp_path / "none.sock"), *args])
+    assert exc.value.code == 2
+    assert needle in capsys.readouterr().err
+
+
 def test_unreachable_daemon(tmp_path: Path) -> None:
     code, out, err = run(str(tmp_path / "none.sock"), "status")
     assert code == 2 and out == ""

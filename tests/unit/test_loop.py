@@ -941,6 +941,31 @@ def test_bench_step_refuses_a_bad_step_count(
     assert "--steps" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["bench", "step", "--horizon", "0"], "mpc.horizon: 0 is outside the range [1, 200]"),
+        (["bench", "step", "--set", "mpc.bogus=1"], "mpc.bogus: unknown key"),
+        (["bench", "loop", "--seconds", "-1"], "--seconds: must be a positive number"),
+        (["bench", "loop", "--seconds", "nan"], "--seconds: must be a positive number"),
+    ],
+)
+def test_bench_bad_arguments_are_refused_with_exit_2(
+    argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before: --horizon 0 and a bad --set gave a ConfigError traceback (exit 1), and
+    --seconds -1 ran one tick."""
+    from fincontroller.cli import main
+
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse's own refusals
+        rc = exc.code
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
 @pytest.mark.parametrize("rate", ["base_tick", "fin_loop"])
 def test_bench_step_replays_every_tick_and_checks_every_qp(
     rate: str, capsys: pytest.CaptureFixture[str]

@@ -29,7 +29,14 @@ from hil.params import PlantParams
 def bound_settling_time_s(
     params: PlantParams, from_deg: float, to_deg: float, band: float = 0.02
 ) -> float:
-    """The time-optimal ±``band`` settling time [s] of a step ``from_deg`` → ``to_deg``."""
+    """The time-optimal ±``band`` settling time [s] of a step ``from_deg`` → ``to_deg``.
+
+    Both angles must be finite and within ±90°, where y = R·sin α is monotonic (``ValueError``
+    otherwise); :func:`check_step_angles` also refuses angles beyond the mechanical stop.
+    """
+    for name, angle in (("from_deg", from_deg), ("to_deg", to_deg)):
+        if not math.isfinite(angle) or abs(angle) > 90.0:
+            raise ValueError(f"{name}: {angle!r}° is not a finite angle within ±90°")
     delta = to_deg - from_deg
     if delta == 0.0:
         return 0.0
@@ -41,3 +48,19 @@ def bound_settling_time_s(
     if distance >= v_max * t_ramp:
         return distance / v_max + t_ramp
     return 2.0 * math.sqrt(distance * t_ramp / v_max)
+
+
+def check_step_angles(params: PlantParams, **angles_deg: float) -> None:
+    """Raise ``ValueError`` naming an angle [deg] that is not finite or beyond the stop.
+
+    The fin cannot go past ``rocker.stop_deg``, so a step there has no settling time to
+    bound. ``angles_deg`` maps a name for the message (e.g. ``--to``) to the angle.
+    """
+    stop = params.rocker.stop_deg
+    for name, angle in angles_deg.items():
+        if not math.isfinite(angle):
+            raise ValueError(f"{name}: expected a finite angle in degrees, got {angle!r}")
+        if abs(angle) > stop:
+            raise ValueError(
+                f"{name}: {angle:g}° is beyond the mechanical stop at ±{stop:g}° (rocker.stop_deg)"
+            )

@@ -47,10 +47,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_bound(args: argparse.Namespace) -> int:
-    from hil.bound import bound_settling_time_s
+    from hil.bound import bound_settling_time_s, check_step_angles
     from hil.params import load_plant_params
 
     params = load_plant_params(args.plant_set)
+    # Refuse impossible angles before computing anything (exit 2 via main).
+    check_step_angles(params, **{"--from": args.from_deg, "--to": args.to_deg})
     b = bound_settling_time_s(params, args.from_deg, args.to_deg)
     out = {"from_deg": args.from_deg, "to_deg": args.to_deg, "bound_settling_time_s": round(b, 4)}
     if args.json:

@@ -33,13 +33,12 @@ from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import Codec, E2EError
 from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
 from hil.faults import ActiveFaults, FaultSpec, parse_fault
-from hil.params import load_plant_params
+from hil.params import TICK_S, load_plant_params
 from hil.plant import FinEhssPlant
 from hil.sensors import AngleSensor
 from hil.stalls import report_stall
 
 DEG = math.pi / 180.0
-TICK_S = 0.001
 LOOP_INPUT_IDS = frozenset({0x10, 0x11, 0x20, 0x40, 0x50})  # never used by ``garbage``
 MAX_SAMPLES_PER_TICK = 5  # after a stall, the newest few samples go out, one frame each
 
@@ -98,7 +97,8 @@ def load_node_config(
     extra = [parse_fault(f) for f in faults]
     if extra:
         cfg = PlantNodeConfig(cfg.can, cfg.plant, cfg.node, [*cfg.faults, *extra])
-    load_plant_params(cfg.plant)  # refuse a bad plant override before touching the bus
+    # refuse a bad plant override (also one that does not fit TICK_S) before touching the bus
+    load_plant_params(cfg.plant, tick_s=TICK_S)
     return cfg
 
 
@@ -108,7 +108,7 @@ class PlantNode:
     def __init__(self, cfg: PlantNodeConfig, bus: ManagedBus | None = None) -> None:
         self.cfg = cfg
         self.codec = Codec()
-        self.params = load_plant_params(cfg.plant)
+        self.params = load_plant_params(cfg.plant, tick_s=TICK_S)
         self.plant = FinEhssPlant(self.params, speed_kn=cfg.node.speed_kn)
         self.plant.reset(cfg.node.initial_deg * DEG, 0.0)
         self.speed_kn = cfg.node.speed_kn

@@ -2,8 +2,9 @@
 
 ``load_plant_params(overrides=["fluid.bulk_modulus_pa=5e8"])`` returns a
 :class:`PlantParams` with one attribute per group (``params.fluid.bulk_modulus_pa``).
-Unknown keys and values outside a parameter's physical range are refused with a
-:class:`~fincontroller.settings.ConfigError` naming the key.
+Unknown keys, values outside a parameter's physical range, an integration step that does
+not divide the base tick into whole steps and sensor delays that are not whole base ticks
+are refused with a :class:`~fincontroller.settings.ConfigError` naming the key.
 """
 
 from __future__ import annotations
@@ -20,6 +21,12 @@ from fincontroller.settings import ConfigError, apply_overrides, load_yaml
 DEFAULT_PLANT_FILE = Path(__file__).with_name("plant.yaml")
 RECORD_KEYS = {"value", "unit", "source", "min", "max"}
 KN = 1852.0 / 3600.0  # m/s per knot
+#: The base tick [s] the plant is advanced and its sensors are sampled in: the plant node's
+#: fixed tick and the controller's default ``base_tick_s`` (the offline simulation passes the
+#: controller's own tick).
+TICK_S = 0.001
+#: Sensor delays, counted in whole base ticks (hil/sensors.py ``AngleSensor.delay_ticks``).
+DELAY_KEYS = ("sensors.fin_delay_s", "sensors.swash_delay_s")
 
 
 @dataclass(frozen=True)
@@ -72,8 +79,13 @@ class PlantParams:
         return 2.0 * y_max * s.piston_area_m2 / s.valve_rated_flow_m3_s
 
 
-def load_plant_params(overrides: Iterable[str] = (), path: str | Path | None = None) -> PlantParams:
-    """Read the plant file, apply ``KEY=VALUE`` overrides to the values, validate ranges."""
+def load_plant_params(
+    overrides: Iterable[str] = (), path: str | Path | None = None, tick_s: float = TICK_S
+) -> PlantParams:
+    """Read the plant file, apply ``KEY=VALUE`` overrides to the values, validate ranges.
+
+    ``tick_s`` is the base tick the parameters are checked against (:func:`check_tick`).
+    """
     tree = load_yaml(path or DEFAULT_PLANT_FILE)
     tree = apply_overrides(tree, overrides, leaf="value")
     groups: dict[str, SimpleNamespace] = {}
@@ -90,7 +102,36 @@ def load_plant_params(overrides: Iterable[str] = (), path: str | Path | None = N
         groups[gname] = SimpleNamespace(**values)
     params = PlantParams(groups=groups, records=records)
     _check_consistency(params)
+    check_tick(params, tick_s)
     return params
+
+
+def _whole_multiple(x: float, unit: float) -> int | None:
+    """``x / unit`` if it is a whole number (to 1 ns, as ``FinEhssPlant.advance``), else None."""
+    n = round(x / unit)
+    return n if abs(n * unit - x) <= 1e-9 else None
+
+
+def check_tick(params: PlantParams, tick_s: float = TICK_S) -> None:
+    """Refuse parameters that cannot run at the base tick ``tick_s`` [s].
+
+    The plant is advanced one tick at a time in whole integration steps, and the sensors
+    delay their samples by whole ticks (a fraction would silently be rounded away).
+    """
+    tick = f"{tick_s * 1e3:g} ms"
+    step = params.integration.step_s
+    if _whole_multiple(tick_s, step) is None:
+        raise ConfigError(
+            f"integration.step_s: {step:g} s does not divide the {tick} base tick into whole "
+            f"steps ({tick_s:g} s / {step:g} s = {tick_s / step:.4g})"
+        )
+    for key in DELAY_KEYS:
+        delay = params.value(key)
+        if _whole_multiple(delay, tick_s) is None:
+            raise ConfigError(
+                f"{key}: {delay:g} s is not a whole number of {tick} base ticks "
+                f"(the sensor delays its samples by whole ticks; {delay / tick_s:.4g} ticks)"
+            )
 
 
 def _check_record(key: str, rec: Any) -> None:

@@ -20,9 +20,10 @@ from fincontroller.control.config import ControllerConfig
 from fincontroller.control.fin import FinServo
 from fincontroller.control.registry import build_fin_servo
 from fincontroller.controller_config import load_controller_config
+from fincontroller.settings import parse_override
 from hil import metrics
 from hil.bound import bound_settling_time_s
-from hil.params import PlantParams, load_plant_params
+from hil.params import PlantParams, check_tick, load_plant_params
 from hil.plant import FinEhssPlant
 from hil.scenarios import DEG, Scenario, get_scenario
 from hil.sensors import AngleSensor
@@ -87,17 +88,25 @@ def simulate(
     overrides = list(plant_overrides)
     if noise_deg is not None:
         overrides += [f"sensors.fin_noise_deg={noise_deg}", f"sensors.swash_noise_deg={noise_deg}"]
-    params = plant_params or load_plant_params(overrides)
     if plant_params is not None and overrides:
         raise ValueError("give plant_params or plant_overrides/noise_deg, not both")
-    if not any(o.startswith("ship.speed_kn=") for o in overrides):
-        speed_kn = sc.speed_kn
-    else:
-        speed_kn = params.ship.speed_kn
     cfg = controller_config or load_controller_config(overrides=controller_overrides)
+    # The plant is advanced and sampled at the controller's base tick: check it fits.
+    base_dt = servo.base_ts_s if servo is not None else cfg.base_tick_s
+    if plant_params is None:
+        params = load_plant_params(overrides, tick_s=base_dt)
+    else:
+        params = plant_params
+        check_tick(params, base_dt)
+    # The scenario's ship speed unless the plant overrides set one (compare parsed keys:
+    # the key of " ship.speed_kn=0" is "ship.speed_kn").
+    if any(parse_override(o)[0] == "ship.speed_kn" for o in overrides):
+        speed_kn = params.ship.speed_kn
+    else:
+        speed_kn = sc.speed_kn
     servo = servo or build_fin_servo(controller, cfg)
-
     base_dt = servo.base_ts_s
+
     n = round(sc.duration_s / base_dt)
     t = np.arange(n) * base_dt
     command = sc.command_rad(t, seed)

@@ -12,8 +12,12 @@ same targets for seed 0 with noise, and for ``step-0-40`` also without noise.
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable, Sequence
 
+from fincontroller.control.registry import build_fin_servo
+from fincontroller.controller_config import load_controller_config
+from fincontroller.settings import ConfigError
 from hil.params import load_plant_params
 from hil.sim import simulate
 
@@ -101,11 +105,58 @@ def run_matrix(
     return out
 
 
+def _items(option: str, text: str, known: Sequence[str]) -> list[str]:
+    """The comma-separated names of ``option``, each one of ``known``."""
+    names = [x.strip() for x in text.split(",")]
+    for name in names:
+        if name not in known:
+            raise ValueError(f"{option}: unknown name {name!r} (available: {', '.join(known)})")
+    return names
+
+
 def _floats(text: str) -> list[float | None]:
-    return [None if float(x) == 0.0 else float(x) for x in text.split(",")]
+    """``--noise``: sensor noise σ [deg] per case, finite and ≥ 0; 0 = none (None)."""
+    out: list[float | None] = []
+    for x in text.split(","):
+        try:
+            v = float(x)
+        except ValueError:
+            raise ValueError(f"--noise: {x.strip()!r} is not a number (degrees)") from None
+        if not math.isfinite(v) or v < 0.0:
+            raise ValueError(f"--noise: {x.strip()!r} is not a finite noise σ ≥ 0 (degrees)")
+        out.append(None if v == 0.0 else v)
+    return out
 
 
-def main() -> int:
+def _seeds(text: str) -> list[int]:
+    """``--seeds``: non-negative integer seeds."""
+    out = []
+    for x in text.split(","):
+        try:
+            v = int(x)
+        except ValueError:
+            raise ValueError(f"--seeds: {x.strip()!r} is not an integer") from None
+        if v < 0:
+            raise ValueError(f"--seeds: {v} is negative (seeds are ≥ 0)")
+        out.append(v)
+    return out
+
+
+def _check_inputs(
+    overrides: Sequence[str], variants: Sequence[str], noises: Sequence[float | None]
+) -> None:
+    """Refuse bad controller overrides and plant cases before the first simulation."""
+    build_fin_servo("mpc", load_controller_config(overrides=overrides))
+    for v in variants:
+        for nz in noises:
+            noise = () if nz is None else (f"sensors.fin_noise_deg={nz}",)
+            try:
+                load_plant_params([*VARIANTS[v], *noise])
+            except ConfigError as exc:
+                raise ConfigError(f"variant {v!r} with --noise {nz}: {exc}") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.targets", description=__doc__)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--scenarios", default=",".join(TARGETS))
@@ -113,13 +164,21 @@ def main() -> int:
     p.add_argument("--noise", default="0,0.02", help="sensor noise [deg], 0 = none")
     p.add_argument("--seeds", default="0")
     p.add_argument("--quiet", action="store_true", help="print only the missed cases")
-    a = p.parse_args()
+    a = p.parse_args(argv)
+    try:  # refuse any bad input with a message and exit 2 before simulating anything
+        scenarios = _items("--scenarios", a.scenarios, tuple(TARGETS))
+        variants = _items("--variants", a.variants, tuple(VARIANTS))
+        noises = _floats(a.noise)
+        seeds = _seeds(a.seeds)
+        _check_inputs(a.set, variants, noises)
+    except (ConfigError, ValueError) as exc:
+        p.error(str(exc))
     cases = run_matrix(
         a.set,
-        a.scenarios.split(","),
-        a.variants.split(","),
-        _floats(a.noise),
-        [int(s) for s in a.seeds.split(",")],
+        scenarios,
+        variants,
+        noises,
+        seeds,
         report=None if a.quiet else print,
     )
     bad = [c for c in cases if c[4]]

@@ -129,3 +129,108 @@ def test_cli_bound_json():
     out = json.loads(r.stdout)
     assert set(out) == {"from_deg", "to_deg", "bound_settling_time_s"}
     assert 0.6 < out["bound_settling_time_s"] < 0.64
+
+
+# --- plant step and sensor delays must fit the base tick; bound angles; ship speed --------
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("integration.step_s=3e-5", "integration.step_s: 3e-05 s does not divide the 1 ms"),
+        ("integration.step_s=7e-5", "integration.step_s: 7e-05 s does not divide the 1 ms"),
+        ("sensors.fin_delay_s=0.0004", "sensors.fin_delay_s: 0.0004 s is not a whole number"),
+        ("sensors.fin_delay_s=0.0015", "sensors.fin_delay_s: 0.0015 s is not a whole number"),
+        ("sensors.swash_delay_s=0.0025", "sensors.swash_delay_s: 0.0025 s is not a whole"),
+    ],
+)
+def test_plant_step_and_sensor_delays_must_fit_the_tick(override, message):
+    with pytest.raises(ConfigError) as exc:
+        load_plant_params([override])
+    assert message in str(exc.value)
+    assert "1 ms base tick" in str(exc.value)
+
+
+def test_plant_step_and_delays_that_fit_the_tick_are_accepted():
+    p = load_plant_params(
+        ["integration.step_s=2.5e-5", "sensors.fin_delay_s=0.003", "sensors.swash_delay_s=0"]
+    )
+    assert p.integration.step_s == 2.5e-5 and p.sensors.fin_delay_s == 0.003
+    # the offline simulation checks against the controller's own base tick
+    with pytest.raises(ConfigError, match=r"sensors\.fin_delay_s: .* 0\.5 ms base ticks"):
+        load_plant_params(["sensors.fin_delay_s=0.00075"], tick_s=0.0005)
+
+
+def test_cli_sim_refuses_a_step_that_does_not_fit_the_tick():
+    r = run_cli("sim", "park", "--controller", "pid1", "--plant-set", "integration.step_s=3e-5")
+    assert r.returncode == 2
+    assert "integration.step_s: 3e-05 s does not divide the 1 ms base tick" in r.stderr
+    assert r.stdout == ""
+
+
+def test_plant_node_refuses_a_step_or_delay_before_the_bus(tmp_path):
+    from hil.node import load_node_config
+
+    for override, key in (
+        ("integration.step_s=3e-5", "integration.step_s"),
+        ("sensors.fin_delay_s=0.0004", "sensors.fin_delay_s"),
+    ):
+        cfg = tmp_path / "node.yaml"
+        cfg.write_text(f"plant: ['{override}']\n")
+        with pytest.raises(ConfigError, match=rf"{key}: .*1 ms base tick"):
+            load_node_config(cfg)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--from", "0", "--to", "180"), "--to: 180° is beyond the mechanical stop at ±45°"),
+        (("--from", "0", "--to", "90"), "--to: 90° is beyond the mechanical stop at ±45°"),
+        (("--from", "-46", "--to", "0"), "--from: -46° is beyond the mechanical stop at ±45°"),
+        (("--from", "nan", "--to", "10"), "--from: expected a finite angle in degrees, got nan"),
+        (("--from", "0", "--to", "inf"), "--to: expected a finite angle in degrees, got inf"),
+        (
+            ("--from", "0", "--to", "40", "--plant-set", "rocker.stop_deg=35"),
+            "--to: 40° is beyond the mechanical stop at ±35°",
+        ),
+    ],
+)
+def test_cli_bound_refuses_impossible_angles(args, message):
+    r = run_cli("bound", *args, "--json")
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert r.stdout == ""
+
+
+def test_cli_bound_accepts_the_stop_itself():
+    r = run_cli("bound", "--from", "-45", "--to", "45", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["bound_settling_time_s"] > 1.28
+
+
+class _PlantBuiltError(Exception):
+    pass
+
+
+@pytest.mark.parametrize(
+    ("overrides", "speed_kn"),
+    [
+        ((), 18.0),  # the scenario's speed
+        (("ship.speed_kn=5",), 5.0),
+        ((" ship.speed_kn=0",), 0.0),  # the key is parsed (stripped), not matched as text
+        (("ship.speed_kn =3",), 3.0),
+    ],
+)
+def test_sim_ship_speed_override_is_detected_by_its_parsed_key(monkeypatch, overrides, speed_kn):
+    import hil.sim
+
+    seen = {}
+
+    def fake_plant(params, speed_kn):  # stop before simulating anything
+        seen["speed_kn"] = speed_kn
+        raise _PlantBuiltError
+
+    monkeypatch.setattr(hil.sim, "FinEhssPlant", fake_plant)
+    with pytest.raises(_PlantBuiltError):
+        hil.sim.simulate("step-0-40", "pid1", plant_overrides=overrides)
+    assert seen["speed_kn"] == speed_kn

@@ -82,3 +82,28 @@ def test_bound_short_step_never_reaches_full_swash_and_grows_with_parameters():
     assert bound_settling_time_s(slow, 0, 40) > bound_settling_time_s(p, 0, 40)
     assert bound_settling_time_s(p, 10, 10) == 0.0
     assert bound_settling_time_s(p, 40, 0) == pytest.approx(bound_settling_time_s(p, -40, 0))
+
+
+@pytest.mark.parametrize(
+    ("from_deg", "to_deg", "message"),
+    [
+        (0, 180, "to_deg: 180"),  # sin is not monotonic past 90°: no rocker displacement
+        (-91, 0, "from_deg: -91"),
+        (math.nan, 10, "from_deg: nan"),
+        (0, math.inf, "to_deg: inf"),
+    ],
+)
+def test_bound_refuses_angles_the_geometry_cannot_have(from_deg, to_deg, message):
+    with pytest.raises(ValueError, match=message):
+        bound_settling_time_s(load_plant_params(), from_deg, to_deg)
+
+
+def test_check_step_angles_refuses_beyond_the_stop():
+    from hil.bound import check_step_angles
+
+    p = load_plant_params()
+    check_step_angles(p, a=45.0, b=-45.0)  # the stop itself is reachable
+    with pytest.raises(ValueError, match=r"--to: 45\.5° is beyond the mechanical stop at ±45°"):
+        check_step_angles(p, **{"--from": 0.0, "--to": 45.5})
+    with pytest.raises(ValueError, match="x: expected a finite angle in degrees, got nan"):
+        check_step_angles(p, x=math.nan)

@@ -1,7 +1,13 @@
-"""hil.targets judges metrics with the issue's bounds (no simulation here)."""
+"""hil.targets judges metrics with the issue's bounds and refuses bad inputs (no simulation)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
+import pytest
+
+from hil import targets
 from hil.targets import missed
 
 
@@ -29,3 +35,47 @@ def test_sine_zero_speed_and_park():
     assert missed("park", {"steady_state_error_deg": 0.02, "overshoot_pct": 0.66}) == [
         "overshoot<=0.5%"
     ]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scenarios", "foo"], "--scenarios: unknown name 'foo'"),
+        (["--scenarios", "irregular"], "--scenarios: unknown name 'irregular'"),  # no targets
+        (["--variants", "nominal,nope"], "--variants: unknown name 'nope'"),
+        (["--set", "bogus=1"], "bogus: unknown key 'bogus'"),
+        (["--set", "mpc.bogus=1"], "mpc.bogus: unknown key 'bogus' under mpc"),
+        (["--set", "mpc.q_angle=0"], "mpc.q_angle: 0.0 is outside"),
+        (["--noise", "0,x"], "--noise: 'x' is not a number"),
+        (["--noise", "-0.1"], "--noise: '-0.1' is not a finite noise"),
+        (["--noise", "nan"], "--noise: 'nan' is not a finite noise"),
+        (["--noise", "2"], "--noise 2.0: sensors.fin_noise_deg: 2.0 deg is outside"),
+        (["--seeds", "0,one"], "--seeds: 'one' is not an integer"),
+        (["--seeds", "-1"], "--seeds: -1 is negative"),
+    ],
+)
+def test_bad_inputs_are_refused_with_exit_2_before_any_simulation(
+    monkeypatch, capsys, args, message
+):
+    def no_run(*_a, **_k):
+        raise AssertionError("simulated despite a bad input")
+
+    monkeypatch.setattr(targets, "run_matrix", no_run)
+    with pytest.raises(SystemExit) as exc:
+        targets.main(["--scenarios", "park", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert "Traceback" not in err
+
+
+def test_bad_input_on_the_command_line_exits_2_without_a_traceback():
+    r = subprocess.run(
+        [sys.executable, "-m", "hil.targets", "--scenarios", "foo"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert "--scenarios: unknown name 'foo'" in r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""

@@ -30,7 +30,7 @@ import can
 import numpy as np
 
 from fincontroller.can.bus import BusConfig, ManagedBus
-from fincontroller.can.codec import Codec, E2EError
+from fincontroller.can.codec import LOOP_INPUTS, Codec, E2EError
 from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
 from hil.faults import ActiveFaults, FaultSpec, parse_fault
 from hil.params import TICK_S, load_plant_params
@@ -39,7 +39,6 @@ from hil.sensors import AngleSensor
 from hil.stalls import report_stall
 
 DEG = math.pi / 180.0
-LOOP_INPUT_IDS = frozenset({0x10, 0x11, 0x20, 0x40, 0x50})  # never used by ``garbage``
 MAX_SAMPLES_PER_TICK = 5  # after a stall, the newest few samples go out, one frame each
 
 
@@ -114,6 +113,11 @@ class PlantNode:
         self.speed_kn = cfg.node.speed_kn
         self.bus = bus or ManagedBus(cfg.can, receive=("ValveCommand", "CcuCommand"))
         self.decoder = self.codec.decoder(("ValveCommand", "CcuCommand"))
+        self._valve_id = self.codec.frame_id("ValveCommand")
+        # the frames the controller and this node act on: never sent as ``garbage``
+        self._reserved_ids = frozenset(
+            self.codec.frame_id(name) for name in (*LOOP_INPUTS, "ValveCommand")
+        )
         self.enc_fin = self.codec.encoder("FinAngleSensor")
         self.enc_swash = self.codec.encoder("SwashAngleSensor")
         self.enc_hpu = self.codec.encoder("HpuStatus")
@@ -164,7 +168,7 @@ class PlantNode:
             try:
                 decoded = self.decoder.decode(msg)
             except E2EError:
-                if msg.arbitration_id == 0x20:
+                if msg.arbitration_id == self._valve_id:
                     self.counts["valve_e2e_errors"] += 1
                 continue
             if decoded is None:
@@ -283,7 +287,7 @@ class PlantNode:
             while self._garbage_credit >= 1.0:
                 self._garbage_credit -= 1.0
                 fid = int(rng.integers(0, 0x800))
-                if fid in LOOP_INPUT_IDS:
+                if fid in self._reserved_ids:
                     continue
                 dlc = int(rng.integers(0, 9))
                 data = rng.integers(0, 256, dlc, dtype=np.uint8).tobytes()

@@ -39,8 +39,8 @@ STALL_REPORT_S = 0.05  # a gap between two turns of the loop this long is report
 
 class _Port:
     __slots__ = (
-        "accept", "buf", "connected", "dropped_bytes", "fd", "filtered", "frames_in", "link",
-        "path",
+        "accept", "buf", "connected", "dropped_bytes", "fd", "filtered", "frames_in", "frames_lost",
+        "link", "path", "pending",
     )  # fmt: skip
 
     def __init__(self, fd: int, path: str, link: Path, accept: frozenset[int] | None) -> None:
@@ -53,6 +53,8 @@ class _Port:
         self.dropped_bytes = 0
         self.filtered = 0
         self.accept = accept
+        self.pending = b""  # the unwritten end of a frame the tty took only part of
+        self.frames_lost = 0  # frames not written: the node did not read (a full queue)
 
 
 def split_frames(buf: bytearray) -> tuple[list[bytes], int]:
@@ -154,15 +156,38 @@ class SerialCanHub:
                 return None
             raise
 
-    def _write(self, port: _Port, data: bytes) -> None:
+    def _write(self, port: _Port, frames: list[bytes]) -> None:
+        """Write whole frames: when the tty takes only part (the node is not reading), the
+        frame it began is finished on a later write and the rest are lost, as from a full
+        receive queue; the node never sees a cut frame."""
+        data = port.pending + b"".join(frames)
         try:
-            os.write(port.fd, data)
+            n = os.write(port.fd, data)
         except BlockingIOError:
-            pass  # the node is not reading: like a full receive queue, the frame is lost
+            n = 0
         except OSError as exc:
             if exc.errno != errno.EIO:
                 raise
             port.connected = False
+            port.pending = b""
+            return
+        if n == len(data):
+            port.pending = b""
+            return
+        end = len(port.pending)
+        if n < end:  # not even the begun frame's end went out: it waits, these are lost
+            port.pending = port.pending[n:]
+            port.frames_lost += len(frames)
+            return
+        port.pending = b""
+        for i, f in enumerate(frames):
+            if n < end + len(f):
+                if n > end:  # this frame was begun: its end goes out first next time
+                    port.pending = f[n - end :]
+                    i += 1
+                port.frames_lost += len(frames) - i
+                return
+            end += len(f)
 
     def run(self) -> None:
         poll = select.poll()
@@ -180,6 +205,7 @@ class SerialCanHub:
                     if not p.connected and self._read(p) is not None:
                         p.connected = True
                         p.buf.clear()
+                        p.pending = b""
                     if p.connected and p.fd not in registered:
                         poll.register(p.fd, select.POLLIN)
                         registered.add(p.fd)
@@ -200,17 +226,16 @@ class SerialCanHub:
                 if not frames:
                     continue
                 port.frames_in += len(frames)
-                blob = b"".join(frames)
                 for other in self.ports:
                     if other is port or not other.connected:
                         continue
                     if other.accept is None:
-                        self._write(other, blob)
+                        self._write(other, frames)
                         continue
                     keep = [f for f in frames if int.from_bytes(f[6:10], "little") in other.accept]
                     other.filtered += len(frames) - len(keep)
                     if keep:
-                        self._write(other, b"".join(keep))
+                        self._write(other, keep)
                 self.frames_forwarded += len(frames)
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -21,6 +22,7 @@ from typing import Any
 from fincontroller.control.registry import available_controllers
 from fincontroller.controller_config import load_controller_config
 from hil.rig import TRANSPORTS, HilRig, hil_metrics, load_plant_trace
+from hil.scenarios import get_scenario
 from hil.sim import simulate
 from hil.table2 import PAPER_SINE, PAPER_STEPS
 
@@ -66,7 +68,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = load_controller_config()
-    controller = args.controller or ("mpc" if "mpc" in available_controllers(cfg) else "pid1")
+    available = available_controllers(cfg)
+    controller = args.controller or ("mpc" if "mpc" in available else "pid1")
+    # refuse bad names before anything is started (ValueError: fin-hil's error, exit 2)
+    if controller not in available:
+        raise ValueError(
+            f"--controller: unknown {controller!r} (available: {', '.join(available)})"
+        )
+    for name in args.scenarios:
+        get_scenario(name)
+    # A SIGTERM (a CI job cancelled, systemd, kill) runs the rig's clean-up like Ctrl-C does:
+    # without it Python exits at once and leaves hub, plant, daemon and CCU running.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        return _demo(args, controller)
+    except KeyboardInterrupt:
+        print("\nfin-hil demo: interrupted; the rig is stopped", file=sys.stderr)
+        return 130
+    except (RuntimeError, TimeoutError, OSError) as exc:  # a node died, the bus went away
+        print(f"\nfin-hil demo: error: {exc}; the rig is stopped", file=sys.stderr)
+        return 1
+
+
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _demo(args: argparse.Namespace, controller: str) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"fin-hil demo: controller {controller}, transport {args.transport}, output {out}/")
@@ -85,9 +113,13 @@ def main(args: argparse.Namespace) -> int:
             print(f"\n▶ {name}", flush=True)
             traces[name] = _run_with_reset(rig, name)
             st = rig.status()
-            late = st["loop"].get("lateness_p99_us")
+            late, worst = (
+                st["loop"].get("lateness_p99_us"),
+                st["loop"].get("lateness_max_since_start_us"),
+            )
             print(f"  done: mode {st['mode']}, faults {st['faults'] or 'none'}, "
-                  f"loop lateness p99 {late} µs", flush=True)  # fmt: skip
+                  f"loop lateness p99 {late} µs (last 1000 ticks), "
+                  f"max {worst} µs since the daemon started", flush=True)  # fmt: skip
         rig.stop_plant()
         rc, dt = rig.stop_daemon()
         rig.stop_logger()

@@ -146,10 +146,9 @@ class HilRig:
         if self.plant is None:
             return None
         self.plant.send_signal(sig)
-        try:
-            return self.plant.wait(timeout_s)
-        finally:
-            self.plant = None
+        rc = self.plant.wait(timeout_s)  # on a timeout the handle stays: close() kills it
+        self.plant = None
+        return rc
 
     # -- daemon
     def daemon_argv(self) -> list[str]:

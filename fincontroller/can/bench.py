@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import signal
 import statistics
 import sys
 import time
@@ -164,6 +165,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(args: argparse.Namespace) -> int:
     codec = Codec()
     n = args.n
@@ -185,6 +190,9 @@ def main(args: argparse.Namespace) -> int:
         if not socat_available():
             print("serial: skipped (socat not installed)")
             return 0
+        # a SIGTERM runs the clean-up (socat stopped, its log removed) instead of leaving
+        # socat running: Python's default SIGTERM skips the with-block's exit
+        signal.signal(signal.SIGTERM, _exit_on_sigterm)
         with SocatPtyPair() as pair:
             cases, close = _bus_cases(
                 codec,

@@ -329,3 +329,36 @@ def test_socketcan_vcan0_transport(tmp_path):
         abs(hil["settling_time_s"] - offline["settling_time_s"])
         <= 0.10 * offline["settling_time_s"]
     )
+
+
+def test_sigterm_to_the_demo_stops_the_whole_rig(tmp_path):
+    """Before: Python's default SIGTERM ended the demo without its clean-up, and hub, CAN
+    logger, plant, daemon and CCU ran on (re-parented to init) with their ports."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "demo"
+    cmd = [sys.executable, "-m", "hil.cli", "demo", "--out", str(out), "--scenarios", "step-0-40"]
+    demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:  # until the scenario runs: every node is up
+            line = demo.stdout.readline()
+            lines.append(line)
+            if not line or "▶ step-0-40" in line:
+                break
+        assert any("daemon up" in ln for ln in lines), "".join(lines)
+        demo.send_signal(signal.SIGTERM)
+        rest, _ = demo.communicate(timeout=30)
+        assert demo.returncode == 128 + signal.SIGTERM, "".join(lines) + rest
+        assert "Traceback" not in rest
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+    # every process of the rig has the run's folder in its command line
+    time.sleep(0.5)
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout
+    assert left.strip() == "", f"processes left running: {left}"
+    assert not list((out / "rig" / "bus").glob("port*"))  # the hub removed its ports

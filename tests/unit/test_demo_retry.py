@@ -65,3 +65,22 @@ def test_a_failed_run_is_repeated_and_a_second_failure_raised():
     rig = FakeRig([RuntimeError("no CCU"), RuntimeError("still none")])
     with pytest.raises(RuntimeError, match="still none"):
         _run_with_reset(rig, "park")
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--scenarios", "step-0-40", "bogus"], "unknown scenario 'bogus'"),
+        (["--controller", "lqr"], "--controller: unknown 'lqr'"),
+    ],
+)
+def test_demo_refuses_bad_names_before_starting_the_rig(
+    tmp_path: Path, args: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before: an unknown scenario was found only after bus, plant and daemon had started;
+    an unknown controller was a RuntimeError traceback from the daemon's exit."""
+    from hil.cli import main
+
+    assert main(["demo", "--out", str(tmp_path / "demo"), *args]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "demo").exists()  # nothing was started or written

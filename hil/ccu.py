@@ -25,6 +25,7 @@ import numpy as np
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import Codec, E2EError
 from fincontroller.settings import apply_overrides, from_mapping
+from hil.rtprio import fifo_priority, raise_to_fifo
 from hil.scenarios import Scenario, get_scenario
 
 MODE_CODES = {"NO_REQUEST": 0, "STANDBY": 1, "PARK": 2, "CONVENTIONAL": 3, "ZERO_SPEED": 4}
@@ -176,6 +177,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lead-in", type=float, default=2.0, help="seconds at the initial angle")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--trace", help="write command and controller status here (.npz)")
+    p.add_argument(
+        "--fifo", type=fifo_priority, default=None, metavar="PRIO",
+        help="SCHED_FIFO priority, taken after set-up, before the command stream starts",
+    )  # fmt: skip
 
 
 def main(args: argparse.Namespace) -> int:
@@ -186,6 +191,8 @@ def main(args: argparse.Namespace) -> int:
     stopping = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stopping.__setitem__("flag", True))
     signal.signal(signal.SIGINT, lambda *_: stopping.__setitem__("flag", True))
+
+    raise_to_fifo(args.fifo, "fin-hil ccu")  # after the imports and the bus (hil/rtprio.py)
 
     def progress(t: float, c: Ccu) -> None:
         print(

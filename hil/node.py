@@ -35,6 +35,7 @@ from fincontroller.settings import ConfigError, apply_overrides, bounded, from_m
 from hil.faults import ActiveFaults, FaultSpec, parse_fault
 from hil.params import TICK_S, load_plant_params
 from hil.plant import FinEhssPlant
+from hil.rtprio import fifo_priority, raise_to_fifo
 from hil.sensors import AngleSensor
 from hil.stalls import report_stall
 
@@ -399,6 +400,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="SPEC",
         help="inject a fault: name[=value][@start_s[+duration_s]] (see hil/faults.py)",
     )
+    p.add_argument(
+        "--fifo", type=fifo_priority, default=None, metavar="PRIO",
+        help="SCHED_FIFO priority, taken after set-up, before the plant's real-time loop",
+    )  # fmt: skip
 
 
 def main(args: argparse.Namespace) -> int:
@@ -416,6 +421,7 @@ def main(args: argparse.Namespace) -> int:
         f"fin-hil plant: {cfg.can.interface}:{cfg.can.channel}, {len(cfg.faults)} fault(s)",
         file=sys.stderr, flush=True,
     )  # fmt: skip
+    raise_to_fifo(args.fifo, "fin-hil plant")  # after the imports and the bus (hil/rtprio.py)
     try:
         node.run(lambda: stopping["flag"])
     finally:

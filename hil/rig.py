@@ -140,7 +140,9 @@ class HilRig:
             argv += ["--set", s]
         for f in faults:
             argv += ["--fault", f]
-        self.plant = self._spawn("plant", argv, fifo=45)
+        if self.realtime:  # taken by the node after its set-up (hil/rtprio.py), not chrt
+            argv += ["--fifo", "45"]
+        self.plant = self._spawn("plant", argv, fifo=None)
 
     def stop_plant(self, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int | None:
         if self.plant is None:
@@ -227,8 +229,8 @@ class HilRig:
         trace = self.workdir / f"ccu-{scenario}.npz"
         argv = [_bin("fin-hil"), "ccu", "--scenario", scenario, "--lead-in", str(lead_in_s),
                 "--trace", str(trace), *_sets(self.can_set(CCU))]  # fmt: skip
-        if self.realtime:
-            argv = ["chrt", "-f", "30", *argv]
+        if self.realtime:  # after its set-up (hil/rtprio.py): chrt made its start-up RT
+            argv += ["--fifo", "30"]
         limit = timeout_s or (sc.duration_s + lead_in_s + 30.0)
         r = subprocess.run(
             argv, stdout=subprocess.PIPE, stderr=None if show_progress else subprocess.PIPE,

@@ -1,0 +1,35 @@
+"""SCHED_FIFO for a HIL node, taken after its set-up.
+
+A node started under ``chrt -f`` runs its interpreter start-up (imports, a second or so of
+CPU) at real-time priority; on this rig that used up the CPU's real-time budget
+(``sched_rt_runtime_us``) and the kernel's RT throttling then stalled every real-time process
+on that CPU — the CAN hub stalled 121–122 ms each time a CCU was started (docs/hil.md). The
+nodes therefore start at normal priority and call :func:`raise_to_fifo` once they are set up,
+right before their real-time loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def raise_to_fifo(priority: int | None, who: str) -> bool:
+    """SCHED_FIFO ``priority`` for the calling process; a note on stderr where not permitted."""
+    if priority is None:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:  # not root / no RLIMIT_RTPRIO, or not Linux
+        print(f"{who}: SCHED_FIFO {priority} not applied ({exc})", file=sys.stderr, flush=True)
+        return False
+    return True
+
+
+def fifo_priority(text: str) -> int:
+    """argparse type of ``--fifo``: a SCHED_FIFO priority, 1–99."""
+    value = int(text)
+    if not 1 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is 1..99, got {value}")
+    return value

@@ -22,6 +22,22 @@ from hil.params import load_plant_params
         ("pump=3", "pump: not a parameter"),
         ("pump.speed_rpm", "expected KEY=VALUE"),
         ("cylinder.rod_diameter_m=0.095", "cylinder.rod_diameter_m: must be smaller"),
+        # the plant steps and samples in whole base ticks (before: failed at the first step
+        # without naming the key, or a 0.4 ms delay was rounded to 0 silently)
+        ("integration.step_s=3e-5", "integration.step_s: 3e-05 s does not divide the 1 ms base"),
+        ("integration.step_s=7e-5", "integration.step_s: 7e-05 s does not divide the 1 ms base"),
+        (
+            "sensors.fin_delay_s=0.0004",
+            "sensors.fin_delay_s: 0.0004 s is not a whole number of 1 ms base ticks",
+        ),
+        (
+            "sensors.fin_delay_s=0.0015",
+            "sensors.fin_delay_s: 0.0015 s is not a whole number of 1 ms base ticks",
+        ),
+        (
+            "sensors.swash_delay_s=0.0025",
+            "sensors.swash_delay_s: 0.0025 s is not a whole number of 1 ms base ticks",
+        ),
     ],
 )
 def test_plant_override_errors_name_the_key(override, message):
@@ -132,23 +148,6 @@ def test_cli_bound_json():
 
 
 # --- plant step and sensor delays must fit the base tick; bound angles; ship speed --------
-
-
-@pytest.mark.parametrize(
-    ("override", "message"),
-    [
-        ("integration.step_s=3e-5", "integration.step_s: 3e-05 s does not divide the 1 ms"),
-        ("integration.step_s=7e-5", "integration.step_s: 7e-05 s does not divide the 1 ms"),
-        ("sensors.fin_delay_s=0.0004", "sensors.fin_delay_s: 0.0004 s is not a whole number"),
-        ("sensors.fin_delay_s=0.0015", "sensors.fin_delay_s: 0.0015 s is not a whole number"),
-        ("sensors.swash_delay_s=0.0025", "sensors.swash_delay_s: 0.0025 s is not a whole"),
-    ],
-)
-def test_plant_step_and_sensor_delays_must_fit_the_tick(override, message):
-    with pytest.raises(ConfigError) as exc:
-        load_plant_params([override])
-    assert message in str(exc.value)
-    assert "1 ms base tick" in str(exc.value)
 
 
 def test_plant_step_and_delays_that_fit_the_tick_are_accepted():

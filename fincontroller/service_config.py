@@ -293,7 +293,7 @@ def check_host(cfg: ServiceConfig) -> None:
     """What the configuration names on this machine and must exist here: the socket's group.
 
     Not part of :func:`validate`, so that a target's configuration can be loaded and checked
-    elsewhere (``--check`` and start-up run both).
+    elsewhere: start-up refuses a failure of it (exit 2), ``--check`` reports it as a warning.
     """
     group = cfg.service.socket_group
     if group is not None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -85,7 +86,8 @@ def main(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("\nfin-hil demo: interrupted; the rig is stopped", file=sys.stderr)
         return 130
-    except (RuntimeError, TimeoutError, OSError) as exc:  # a node died, the bus went away
+    except (RuntimeError, TimeoutError, subprocess.TimeoutExpired, OSError) as exc:
+        # a node died or hung, the bus went away
         print(f"\nfin-hil demo: error: {exc}; the rig is stopped", file=sys.stderr)
         return 1
 

@@ -1,9 +1,10 @@
 """SCHED_FIFO for a HIL node, taken after its set-up.
 
 A node started under ``chrt -f`` runs its interpreter start-up (imports, a second or so of
-CPU) at real-time priority; on this rig that used up the CPU's real-time budget
-(``sched_rt_runtime_us``) and the kernel's RT throttling then stalled every real-time process
-on that CPU — the CAN hub stalled 121–122 ms each time a CCU was started (docs/hil.md). The
+CPU) at real-time priority. On this rig the CAN hub (SCHED_FIFO 50) then stalled 121–122 ms
+each time a CCU was started under ``chrt -f 30``, and not once without it (docs/hil.md); the
+likely mechanism, not traced further, is the kernel's RT throttling once the CPU's real-time
+budget (``sched_rt_runtime_us``) is used up. The
 nodes therefore start at normal priority and call :func:`raise_to_fifo` once they are set up,
 right before their real-time loop.
 """

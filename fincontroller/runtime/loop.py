@@ -126,7 +126,9 @@ class Request:
         self.value = value
         self.accepted = False
         self.reason = ""
-        self.cancelled = False  # the asker gave up waiting: the loop drops it unapplied
+        # the asker gave up waiting and withdrew it from the queue before the loop took it
+        # (control_socket.Dispatcher._submit); the loop never sees a withdrawn request
+        self.cancelled = False
         self.done = threading.Event()
 
     def answer(self, d: Decision) -> None:
@@ -801,8 +803,6 @@ class ControlLoop:
                 req = self.requests.popleft()
             except IndexError:
                 return
-            if req.cancelled:
-                continue
             was = modes.mode
             if req.kind == "mode":
                 d = modes.request_mode(req.value, Source.OPERATOR, self._conditions())

@@ -83,10 +83,19 @@ def main(args: argparse.Namespace) -> int:
         ccfg = controller_config(cfg)
         servo = fin_servo(cfg, ccfg)  # the core's own checks (ESO, Riccati) are validation
         codec = can_codec(cfg)  # so is the DBC: parsed, every frame the loop uses present
-        check_host(cfg)  # the socket's group exists here
     except ConfigError as exc:
         print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    # What the configuration names on this machine (the socket's group): a start here needs
+    # it, a --check of a target's configuration elsewhere only warns about it.
+    try:
+        check_host(cfg)
+    except ConfigError as exc:
+        if not args.check:
+            print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
+        print(f"fincontroller: warning: {exc} (a start on this machine would refuse it)",
+              file=sys.stderr)  # fmt: skip
     if args.check:
         print(f"fincontroller: configuration {args.config} is valid")
         return 0

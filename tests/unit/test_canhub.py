@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tty
 from pathlib import Path
 
 from hil.canhub import END, START, SerialCanHub, _Port, split_frames
@@ -24,33 +25,49 @@ def frame(k: int) -> bytes:
 def test_a_node_that_stops_reading_gets_whole_frames_only(tmp_path: Path) -> None:
     """Before: a short write cut the frame it ended in, and the next frame's start byte was
     read as that frame's end (one run: 12 garbage bytes and an 18-byte frame after 9000
-    frames to a node that did not read)."""
+    frames to a node that did not read). A pty in raw mode, as the hub's ports are, takes
+    part of a write when it is nearly full (a pipe would take all or nothing)."""
     hub = SerialCanHub(2, tmp_path / "bus")
-    r, w = os.pipe()  # a pipe fills up like the pty of a node that does not read
-    os.set_blocking(w, False)
-    os.set_blocking(r, False)
-    port = _Port(w, "pipe", tmp_path / "pipe", None)
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    os.set_blocking(slave, False)
+    port = _Port(master, os.ttyname(slave), tmp_path / "pty", None)
     try:
         sent = 0
-        for _ in range(2000):  # 19-byte frames, 8 per write: far beyond the pipe's buffer
-            hub._write(port, [frame(sent + i) for i in range(8)])
-            sent += 8
-        assert port.frames_lost > 0  # the buffer filled: frames were lost, whole
+        cut = 0  # writes that ended inside a frame: the path under test
         received = bytearray()
-        while True:
-            try:
-                chunk = os.read(r, 65536)
-            except BlockingIOError:
-                break
-            received += chunk
-        hub._write(port, [frame(sent)])  # the begun frame's end goes out first
-        received += os.read(r, 65536)
+        for round_ in range(3):
+            for _ in range(800):  # 19-byte frames, 8 per write: far beyond the tty's buffer
+                hub._write(port, [frame(sent + i) for i in range(8)])
+                sent += 8
+                cut += bool(port.pending)
+            # the node reads again: first what was queued, then the begun frame's end and
+            # one more frame
+            received += _drain(slave)
+            hub._write(port, [frame(sent)])
+            sent += 1
+            received += _drain(slave)
+            assert not port.pending, round_
+        assert cut > 0 and port.frames_lost > 0
         frames, skipped = split_frames(received)
         assert skipped == 0 and not received  # no garbage, no cut frame left over
         ks = [int.from_bytes(f[10:18], "little") for f in frames]
-        assert ks == sorted(ks) and ks[-1] == sent  # in order, and the bus goes on
-        assert len(ks) + port.frames_lost == sent + 1  # every frame written or counted lost
+        assert ks == sorted(ks) and ks[-1] == sent - 1  # in order, and the bus goes on
+        assert len(ks) + port.frames_lost == sent  # every frame written or counted lost
     finally:
-        os.close(r)
-        os.close(w)
+        os.close(master)
+        os.close(slave)
         hub.stop()
+
+
+def _drain(fd: int) -> bytes:
+    out = bytearray()
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except BlockingIOError:
+            return bytes(out)
+        if not chunk:
+            return bytes(out)
+        out += chunk

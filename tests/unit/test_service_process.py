@@ -163,12 +163,14 @@ def test_a_bad_dbc_is_a_config_error_naming_can_dbc(
         assert not (tmp_path / "ctl.sock").exists()
 
 
-def test_a_socket_group_that_does_not_exist_is_a_config_error(tmp_path: Path) -> None:
-    """Before: --check said valid, and the run died with a KeyError traceback after opening
-    the bus, leaving the socket file behind."""
+def test_a_socket_group_that_does_not_exist_refuses_the_start(tmp_path: Path) -> None:
+    """Before: the run died with a KeyError traceback after opening the bus, leaving the
+    socket file behind. A --check elsewhere (a target's configuration on a workstation or
+    in CI) warns instead, so that the rest of the configuration can still be checked."""
     cfg = write_config(tmp_path)
     cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
-    for extra in (["--check"], []):
+    needle = "service.socket_group: no such group on this machine: 'no-such-group-fc'"
+    for extra, rc, prefix in (([], 2, "configuration error"), (["--check"], 0, "warning")):
         r = subprocess.run(
             [*cmd, "--set", "service.socket_group=no-such-group-fc", *extra],
             capture_output=True,
@@ -176,8 +178,8 @@ def test_a_socket_group_that_does_not_exist_is_a_config_error(tmp_path: Path) ->
             cwd=REPO,
             timeout=60,
         )
-        assert r.returncode == 2, (extra, r.returncode, r.stdout, r.stderr)
-        assert "service.socket_group: no such group on this machine: 'no-such-group-fc'" in r.stderr
+        assert r.returncode == rc, (extra, r.returncode, r.stdout, r.stderr)
+        assert f"fincontroller: {prefix}: {needle}" in r.stderr
         assert "Traceback" not in r.stderr
         assert not (tmp_path / "ctl.sock").exists()
 

@@ -2,8 +2,10 @@
 
     python -m hil.jitter [--seconds S] [--fifo PRIORITY]
 
-Prints the lateness distribution (ms) of ``time.sleep`` to each 1 ms deadline, and the CPU
-time a busy loop loses in gaps longer than 2 ms (the virtual CPU taken away by the host) —
+Prints the lateness distribution (ms) of ``time.sleep`` to each 1 ms deadline (deadlines a
+stall has passed are skipped and counted, as in the daemon's loop), and the CPU
+time a busy loop (at SCHED_OTHER, see main) loses in gaps longer than 2 ms (the virtual CPU
+taken away by the host) —
 the floor under any real-time figure of the HIL rig on this machine.
 """
 
@@ -13,24 +15,44 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 
-def measure(seconds: float) -> dict[str, float]:
+def measure(
+    seconds: float,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> dict[str, float]:
+    """Lateness [ms] of each tick of a 1 kHz absolute-deadline loop that, like the daemon's,
+    skips the deadlines a stall has passed and counts them (``missed_deadlines``): a catch-up
+    tick is not a late wake-up (before 2026-12-19 each one counted as late)."""
     n = int(seconds * 1000)
-    lat = np.empty(n)
-    t0 = time.monotonic()
-    for k in range(n):
+    lat = []
+    missed = 0
+    t0 = clock()
+    k = 0  # deadlines passed so far (run or missed)
+    while k < n:
         deadline = t0 + (k + 1) * 0.001
-        d = deadline - time.monotonic()
+        d = deadline - clock()
         if d > 0:
-            time.sleep(d)
-        lat[k] = (time.monotonic() - deadline) * 1e3
-    out = {f"p{p}": round(float(np.percentile(lat, p)), 3) for p in (50, 99, 99.9)}
-    out["max"] = round(float(lat.max()), 3)
+            sleep(d)
+        now = clock()
+        lat.append((now - deadline) * 1e3)
+        passed = int((now - t0) / 0.001)  # deadlines at or before now
+        k += 1
+        if passed > k:
+            missed += min(passed, n) - k
+            k = passed
+    a = np.array(lat)
+    out = {f"p{p}": round(float(np.percentile(a, p)), 3) for p in (50, 99, 99.9)}
+    out["max"] = round(float(a.max()), 3)
     for th in (1, 3, 10, 50):
-        out[f"late_over_{th}ms_pct"] = round(100.0 * float((lat > th).mean()), 3)
+        out[f"late_over_{th}ms_pct"] = round(100.0 * float((a > th).mean()), 3)
+    out["ticks"] = len(lat)
+    out["missed_deadlines"] = missed
     return out
 
 
@@ -62,8 +84,24 @@ def main() -> int:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
         except PermissionError:
             print("SCHED_FIFO not permitted; measuring under SCHED_OTHER")
-    print(json.dumps({**measure(args.seconds), **busy_gaps(min(args.seconds, 5.0))}))
+    sleep_loop = measure(args.seconds)
+    # The busy loop runs at SCHED_OTHER: at SCHED_FIFO it would use up the CPU's real-time
+    # budget (sched_rt_runtime_us of sched_rt_period_us) and the kernel's RT throttling would
+    # take the CPU away for the rest of every period (measured: 5 gaps of ~52 ms in 5 s,
+    # 4.96 % lost, against none at SCHED_OTHER) — a gap of the measurement, not of the host.
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    print(json.dumps({**sleep_loop, **busy_gaps(min(args.seconds, 5.0)), **_rt_budget()}))
     return 0
+
+
+def _rt_budget() -> dict[str, float]:
+    """The kernel's real-time budget: SCHED_FIFO tasks get this share of each period."""
+    try:
+        runtime = int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
+        period = int(Path("/proc/sys/kernel/sched_rt_period_us").read_text())
+    except (OSError, ValueError):
+        return {}
+    return {"rt_budget_pct": round(100.0 * runtime / period, 1) if runtime >= 0 else 100.0}
 
 
 if __name__ == "__main__":

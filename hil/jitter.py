@@ -3,10 +3,10 @@
     python -m hil.jitter [--seconds S] [--fifo PRIORITY]
 
 Prints the lateness distribution (ms) of ``time.sleep`` to each 1 ms deadline (deadlines a
-stall has passed are skipped and counted, as in the daemon's loop), and the CPU
-time a busy loop (at SCHED_OTHER, see main) loses in gaps longer than 2 ms (the virtual CPU
-taken away by the host) —
-the floor under any real-time figure of the HIL rig on this machine.
+stall has passed are skipped and counted), and the CPU time a busy loop loses in gaps longer
+than 2 ms (the virtual CPU taken away by the host, or a higher-priority task; the loop rests
+a fifth of each second so as to stay inside the kernel's real-time budget) — the floor under
+any real-time figure of the HIL rig on this machine.
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ def measure(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
 ) -> dict[str, float]:
-    """Lateness [ms] of each tick of a 1 kHz absolute-deadline loop that, like the daemon's,
-    skips the deadlines a stall has passed and counts them (``missed_deadlines``): a catch-up
-    tick is not a late wake-up (before 2026-12-19 each one counted as late)."""
+    """Lateness [ms] of each tick of a 1 kHz absolute-deadline loop that skips the deadlines a
+    stall has passed and counts them (``missed_deadlines``; the daemon's loop skips them too,
+    after one catch-up tick): a catch-up tick is not a late wake-up (before 2026-12-19 each
+    one counted as late)."""
     n = int(seconds * 1000)
     lat = []
     missed = 0
@@ -56,20 +57,42 @@ def measure(
     return out
 
 
-def busy_gaps(seconds: float) -> dict[str, float]:
-    """Gaps > 2 ms seen by a busy loop reading the monotonic clock."""
+def busy_gaps(
+    seconds: float,
+    busy_s: float = 0.8,
+    rest_s: float = 0.2,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> dict[str, float]:
+    """Gaps > 2 ms seen by a busy loop reading the monotonic clock, at the process's policy.
+
+    The loop is busy ``busy_s`` of every ``busy_s + rest_s`` and sleeps the rest: at SCHED_FIFO
+    a loop busy for a whole second would use up the CPU's real-time budget
+    (``sched_rt_runtime_us``, 95 % here) and the kernel's RT throttling would take the CPU
+    away for the rest of the period (measured: 5 gaps of ~52 ms in 5 s, 4.96 % lost) — a gap
+    of the measurement, not of the machine. Only the busy windows are measured.
+    """
     gaps = []
-    t = time.monotonic()
-    end = t + seconds
-    while t < end:
-        now = time.monotonic()
-        if now - t > 0.002:
-            gaps.append(now - t)
-        t = now
+    measured = 0.0
+    stop = clock() + seconds
+    while True:
+        t = clock()
+        if t >= stop:
+            break
+        end = min(t + busy_s, stop)
+        start = t
+        while t < end:
+            now = clock()
+            if now - t > 0.002:
+                gaps.append(now - t)
+            t = now
+        measured += t - start
+        if t < stop:
+            sleep(rest_s)
     g = np.array(gaps) * 1e3
     return {
         "busy_gaps_over_2ms": len(gaps),
-        "busy_lost_pct": round(float(g.sum()) / (seconds * 10.0), 2),
+        "busy_lost_pct": round(float(g.sum()) / (measured * 10.0), 2) if measured else 0.0,
         "busy_gap_max_ms": round(float(g.max()), 1) if len(g) else 0.0,
     }
 
@@ -85,11 +108,6 @@ def main() -> int:
         except PermissionError:
             print("SCHED_FIFO not permitted; measuring under SCHED_OTHER")
     sleep_loop = measure(args.seconds)
-    # The busy loop runs at SCHED_OTHER: at SCHED_FIFO it would use up the CPU's real-time
-    # budget (sched_rt_runtime_us of sched_rt_period_us) and the kernel's RT throttling would
-    # take the CPU away for the rest of every period (measured: 5 gaps of ~52 ms in 5 s,
-    # 4.96 % lost, against none at SCHED_OTHER) — a gap of the measurement, not of the host.
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     print(json.dumps({**sleep_loop, **busy_gaps(min(args.seconds, 5.0)), **_rt_budget()}))
     return 0
 

@@ -109,6 +109,9 @@ class SupervisionSection:
     fin_rate_limit_deg_s: float = bounded(150.0, min=1.0, max=10_000.0)
     out_of_range_consecutive: int = bounded(3, min=1, max=100)
     over_travel_deg: float = bounded(44.0, min=1.0, max=60.0)
+    mechanical_stop_deg: float = bounded(
+        45.0, min=1.0, max=60.0, doc="the fin's mechanical stop (design: rocker at ±45°)"
+    )
     follow_up: FollowUpSection = field(default_factory=FollowUpSection)
     hpu: HpuLimits = field(default_factory=HpuLimits)
     solver_trip_streak: int = bounded(5, min=1, max=10_000)
@@ -273,6 +276,12 @@ def validate(cfg: ServiceConfig) -> None:
                 f"({pts[i].speed_kn:g} after {pts[i - 1].speed_kn:g})"
             )
     travel = cfg.supervision.over_travel_deg
+    stop = cfg.supervision.mechanical_stop_deg
+    if travel >= stop:  # the fin cannot pass its stop: the over_travel trip could never fire
+        raise ConfigError(
+            f"supervision.over_travel_deg: {travel:g} must be below "
+            f"supervision.mechanical_stop_deg ({stop:g})"
+        )
     if cfg.supervision.fin_range_deg <= travel:  # a reading beyond the travel is still plausible
         raise ConfigError(
             f"supervision.fin_range_deg: {cfg.supervision.fin_range_deg:g} must be above "

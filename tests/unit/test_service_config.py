@@ -69,6 +69,12 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         # a plausibility limit at or inside the over-travel limit: readings of a fin that is
         # still inside its travel would trip fin_out_of_range
         (MINIMAL, ["supervision.fin_range_deg=44"], "supervision.fin_range_deg: 44 must be above"),
+        # beyond the stop the fin cannot go: the over_travel trip could never fire
+        (
+            MINIMAL,
+            ["supervision.over_travel_deg=50", "supervision.fin_range_deg=55"],
+            "supervision.over_travel_deg: 50 must be below supervision.mechanical_stop_deg (45)",
+        ),
         (
             MINIMAL
             + "modes:\n  conventional_speed_limit:\n"

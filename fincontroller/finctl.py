@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import socket
 import sys
 import time
 from typing import Any, TextIO
+
+from fincontroller.cliutil import non_negative_int, positive_seconds
 
 DEFAULT_SOCKET = "/run/fincontroller/control.sock"
 EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE = 0, 1, 2
@@ -78,20 +79,6 @@ class Client:
             self._sock = None
 
 
-def _interval(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
-    return value
-
-
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 (never stop) or more, got {text}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="finctl", description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -114,8 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", action="store_true")
     sub.add_parser("reset", help="reset a latched FAULT (only once its cause is gone)")
     w = sub.add_parser("watch", help="live view of the status (Ctrl-C to leave)")
-    w.add_argument("--interval", type=_interval, default=0.5, help="refresh period [s]")
-    w.add_argument("--count", type=_count, default=0, help="stop after N refreshes (0: never)")
+    w.add_argument("--interval", type=positive_seconds, default=0.5, help="refresh period [s]")
+    w.add_argument(
+        "--count", type=non_negative_int, default=0, help="stop after N refreshes (0: never)"
+    )
     return p
 
 

@@ -30,6 +30,8 @@ import time
 import tty
 from pathlib import Path
 
+from fincontroller.cliutil import fifo_priority
+from hil.rtprio import raise_to_fifo
 from hil.stalls import report_stall
 
 START, END = 0xAA, 0xBB
@@ -246,6 +248,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--filter", action="append", default=[], metavar="PORT=ID,ID…",
         help="acceptance filter of a port, IDs in hex or decimal (e.g. 1=0x10,0x11)",
     )  # fmt: skip
+    p.add_argument(
+        "--fifo", type=fifo_priority, default=None, metavar="PRIO",
+        help="SCHED_FIFO priority, taken after set-up (the hub thread inherits it)",
+    )  # fmt: skip
 
 
 def parse_filters(items: list[str]) -> dict[int, frozenset[int]]:
@@ -262,6 +268,7 @@ def main(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    raise_to_fifo(args.fifo, "can-hub")  # before start(): the hub's thread inherits it
     with hub:
         stop.wait()
     return 0

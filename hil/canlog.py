@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 import can
 
 from fincontroller.can.bus import BusConfig, ManagedBus
+from fincontroller.cliutil import fifo_priority
 from fincontroller.settings import apply_overrides, from_mapping
+from hil.rtprio import raise_to_fifo
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.canlog", description=__doc__)
     p.add_argument("outfile")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--fifo", type=fifo_priority, default=None, metavar="PRIO",
+                   help="SCHED_FIFO priority, taken after set-up")  # fmt: skip
     args = p.parse_args(argv)
     tree = apply_overrides({"can": {"interface": "virtual", "channel": "fin0"}}, args.set)
     cfg = from_mapping(LogConfig, tree)
@@ -55,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     flag = {"stop": False}
     signal.signal(signal.SIGTERM, lambda *_: flag.__setitem__("stop", True))
     signal.signal(signal.SIGINT, lambda *_: flag.__setitem__("stop", True))
+    raise_to_fifo(args.fifo, "hil.canlog")  # after the imports and the bus (hil/rtprio.py)
     n = record(bus, args.outfile, lambda: flag["stop"])
     bus.close()
     print(f"hil.canlog: {n} frames to {args.outfile}", file=sys.stderr)

@@ -24,8 +24,9 @@ import numpy as np
 
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import Codec, E2EError
+from fincontroller.cliutil import fifo_priority
 from fincontroller.settings import apply_overrides, from_mapping
-from hil.rtprio import fifo_priority, raise_to_fifo
+from hil.rtprio import raise_to_fifo
 from hil.scenarios import Scenario, get_scenario
 
 MODE_CODES = {"NO_REQUEST": 0, "STANDBY": 1, "PARK": 2, "CONVENTIONAL": 3, "ZERO_SPEED": 4}

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from fincontroller.cliutil import exit_on_sigterm
 from fincontroller.control.registry import available_controllers
 from fincontroller.controller_config import load_controller_config
 from hil.rig import TRANSPORTS, HilRig, hil_metrics, load_plant_trace
@@ -80,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
         get_scenario(name)
     # A SIGTERM (a CI job cancelled, systemd, kill) runs the rig's clean-up like Ctrl-C does:
     # without it Python exits at once and leaves hub, plant, daemon and CCU running.
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    exit_on_sigterm()
     try:
         return _demo(args, controller)
     except KeyboardInterrupt:
@@ -90,10 +90,6 @@ def main(args: argparse.Namespace) -> int:
         # a node died or hung, the bus went away
         print(f"\nfin-hil demo: error: {exc}; the rig is stopped", file=sys.stderr)
         return 1
-
-
-def _exit_on_sigterm(signum: int, _frame: object) -> None:
-    raise SystemExit(128 + signum)
 
 
 def _demo(args: argparse.Namespace, controller: str) -> int:

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+
+from fincontroller.cliutil import fifo_priority
+from hil.rtprio import raise_to_fifo
 
 
 def measure(
@@ -100,13 +102,9 @@ def busy_gaps(
 def main() -> int:
     p = argparse.ArgumentParser(prog="python -m hil.jitter", description=__doc__)
     p.add_argument("--seconds", type=float, default=10.0)
-    p.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority to try")
+    p.add_argument("--fifo", type=fifo_priority, default=None, help="SCHED_FIFO priority to try")
     args = p.parse_args()
-    if args.fifo:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
-        except PermissionError:
-            print("SCHED_FIFO not permitted; measuring under SCHED_OTHER")
+    raise_to_fifo(args.fifo, "hil.jitter")  # not permitted: said, measured under SCHED_OTHER
     sleep_loop = measure(args.seconds)
     print(json.dumps({**sleep_loop, **busy_gaps(min(args.seconds, 5.0)), **_rt_budget()}))
     return 0

@@ -31,11 +31,12 @@ import numpy as np
 
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import LOOP_INPUTS, Codec, E2EError
+from fincontroller.cliutil import fifo_priority
 from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
 from hil.faults import ActiveFaults, FaultSpec, parse_fault
 from hil.params import TICK_S, load_plant_params
 from hil.plant import FinEhssPlant
-from hil.rtprio import fifo_priority, raise_to_fifo
+from hil.rtprio import raise_to_fifo
 from hil.sensors import AngleSensor
 from hil.stalls import report_stall
 

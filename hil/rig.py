@@ -18,7 +18,6 @@ import dataclasses
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -87,8 +86,10 @@ class HilRig:
         self.transport = transport
         self.controller = controller
         self.daemon_set = list(daemon_set)
-        # SCHED_FIFO for the rig's processes where permitted (root and chrt present)
-        self.realtime = realtime and os.geteuid() == 0 and shutil.which("chrt") is not None
+        # SCHED_FIFO for the rig's processes where permitted (root); each process takes its
+        # priority itself after its set-up (``--fifo``, hil/rtprio.py): a start-up under chrt
+        # ran the interpreter's imports at real-time priority (docs/hil.md)
+        self.realtime = realtime and os.geteuid() == 0
         self.socket = str(self.workdir / "fin.sock")
         self.hub: subprocess.Popen[bytes] | None = None
         self.plant: subprocess.Popen[bytes] | None = None
@@ -125,8 +126,9 @@ class HilRig:
             time.sleep(0.02)
 
     def _spawn(self, name: str, argv: list[str], fifo: int | None) -> subprocess.Popen[bytes]:
+        """Start a node; ``fifo``: the SCHED_FIFO priority it takes after its set-up."""
         if fifo and self.realtime:
-            argv = ["chrt", "-f", str(fifo), *argv]
+            argv = [*argv, "--fifo", str(fifo)]
         log = open(self.workdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
         self._logs.append(log)
         return subprocess.Popen(argv, stdout=log, stderr=log, stdin=subprocess.DEVNULL)
@@ -140,9 +142,7 @@ class HilRig:
             argv += ["--set", s]
         for f in faults:
             argv += ["--fault", f]
-        if self.realtime:  # taken by the node after its set-up (hil/rtprio.py), not chrt
-            argv += ["--fifo", "45"]
-        self.plant = self._spawn("plant", argv, fifo=None)
+        self.plant = self._spawn("plant", argv, fifo=45)
 
     def stop_plant(self, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int | None:
         if self.plant is None:
@@ -229,7 +229,7 @@ class HilRig:
         trace = self.workdir / f"ccu-{scenario}.npz"
         argv = [_bin("fin-hil"), "ccu", "--scenario", scenario, "--lead-in", str(lead_in_s),
                 "--trace", str(trace), *_sets(self.can_set(CCU))]  # fmt: skip
-        if self.realtime:  # after its set-up (hil/rtprio.py): chrt made its start-up RT
+        if self.realtime:  # taken after its set-up (hil/rtprio.py), as _spawn's nodes do
             argv += ["--fifo", "30"]
         limit = timeout_s or (sc.duration_s + lead_in_s + 30.0)
         r = subprocess.run(

@@ -11,7 +11,6 @@ right before their real-time loop.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
@@ -26,11 +25,3 @@ def raise_to_fifo(priority: int | None, who: str) -> bool:
         print(f"{who}: SCHED_FIFO {priority} not applied ({exc})", file=sys.stderr, flush=True)
         return False
     return True
-
-
-def fifo_priority(text: str) -> int:
-    """argparse type of ``--fifo``: a SCHED_FIFO priority, 1–99."""
-    value = int(text)
-    if not 1 <= value <= 99:
-        raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is 1..99, got {value}")
-    return value

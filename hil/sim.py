@@ -71,6 +71,14 @@ class SimResult:
     plant: FinEhssPlant
 
 
+def run_plant_overrides(plant_overrides: Iterable[str], noise_deg: float | None) -> list[str]:
+    """A run's plant overrides: ``plant_overrides`` and, if given, the noise of both sensors."""
+    overrides = list(plant_overrides)
+    if noise_deg is not None:
+        overrides += [f"sensors.fin_noise_deg={noise_deg}", f"sensors.swash_noise_deg={noise_deg}"]
+    return overrides
+
+
 def simulate(
     scenario: str | Scenario,
     controller: str,
@@ -85,9 +93,7 @@ def simulate(
 ) -> SimResult:
     """Run ``scenario`` with ``controller`` (``pid1``, ``pid2``, ``mpc``…) and measure it."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
-    overrides = list(plant_overrides)
-    if noise_deg is not None:
-        overrides += [f"sensors.fin_noise_deg={noise_deg}", f"sensors.swash_noise_deg={noise_deg}"]
+    overrides = run_plant_overrides(plant_overrides, noise_deg)
     if plant_params is not None and overrides:
         raise ValueError("give plant_params or plant_overrides/noise_deg, not both")
     cfg = controller_config or load_controller_config(overrides=controller_overrides)

@@ -19,7 +19,7 @@ from fincontroller.control.registry import build_fin_servo
 from fincontroller.controller_config import load_controller_config
 from fincontroller.settings import ConfigError
 from hil.params import load_plant_params
-from hil.sim import simulate
+from hil.sim import run_plant_overrides, simulate
 
 _PUMP = load_plant_params().pump  # the nominal leakages of hil/plant.yaml, scaled below
 VARIANTS: dict[str, tuple[str, ...]] = {
@@ -149,9 +149,8 @@ def _check_inputs(
     build_fin_servo("mpc", load_controller_config(overrides=overrides))
     for v in variants:
         for nz in noises:
-            noise = () if nz is None else (f"sensors.fin_noise_deg={nz}",)
-            try:
-                load_plant_params([*VARIANTS[v], *noise])
+            try:  # the overrides simulate() builds for the case
+                load_plant_params(run_plant_overrides(VARIANTS[v], nz))
             except ConfigError as exc:
                 raise ConfigError(f"variant {v!r} with --noise {nz}: {exc}") from None
 

@@ -25,6 +25,8 @@ from typing import Any
 
 import can
 
+from fincontroller.cliutil import positive_seconds
+
 DEG = math.pi / 180.0
 #: supervision relaxed so that scheduler stalls of a shared machine do not latch FAULT or park
 #: the fin (either would stop the fin loop whose timing is measured); printed with the results
@@ -36,16 +38,9 @@ BENCH_LIMITS = (
 )
 
 
-def _positive_seconds(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
-    return value
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-hz", type=int, default=1000, help="base tick rate")
-    p.add_argument("--seconds", type=_positive_seconds, default=30.0, help="duration")
+    p.add_argument("--seconds", type=positive_seconds, default=30.0, help="duration")
     p.add_argument("--controller", default=None, help="pid1 | pid2 | mpc (default: mpc if built)")
     p.add_argument(
         "--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",

@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from fincontroller.cliutil import positive_int
 from fincontroller.control.config import ControllerConfig
 from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
 from fincontroller.control.model import eq17_coefficients
@@ -34,17 +35,10 @@ from fincontroller.control.registry import swash_pd_from_config
 from fincontroller.controller_config import load_controller_config
 
 
-def _positive(text: str) -> int:
-    n = int(text)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=int, default=20, help="N_p (default 20)")
     p.add_argument("--backend", choices=("proxqp", "daqp"), default="proxqp")
-    p.add_argument("--steps", type=_positive, default=2000, help="fin-loop steps to time")
+    p.add_argument("--steps", type=positive_int, default=2000, help="fin-loop steps to time")
     p.add_argument("--source", choices=("hil", "nominal"), default="hil")
     p.add_argument(
         "--set",

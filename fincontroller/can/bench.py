@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import signal
 import statistics
 import sys
 import time
@@ -20,6 +19,7 @@ from collections.abc import Callable
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import LOOP_INPUTS, Codec, CounterMonitor
 from fincontroller.can.ptypair import SocatPtyPair, socat_available
+from fincontroller.cliutil import exit_on_sigterm
 
 
 def _time(
@@ -165,10 +165,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _exit_on_sigterm(signum: int, _frame: object) -> None:
-    raise SystemExit(128 + signum)
-
-
 def main(args: argparse.Namespace) -> int:
     codec = Codec()
     n = args.n
@@ -192,7 +188,7 @@ def main(args: argparse.Namespace) -> int:
             return 0
         # a SIGTERM runs the clean-up (socat stopped, its log removed) instead of leaving
         # socat running: Python's default SIGTERM skips the with-block's exit
-        signal.signal(signal.SIGTERM, _exit_on_sigterm)
+        exit_on_sigterm()
         with SocatPtyPair() as pair:
             cases, close = _bus_cases(
                 codec,

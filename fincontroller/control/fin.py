@@ -25,7 +25,6 @@ class FinServo:
 
     __slots__ = (
         "_count",
-        "_knows_freshness",
         "_observe",
         "decimation",
         "fin_step_due",
@@ -47,13 +46,12 @@ class FinServo:
             raise ValueError(
                 f"the law observes {substeps} times per fin step, the servo ticks {decimation}"
             )
-        # a law whose observer runs at the base tick gets every tick's samples (observe())
+        # A law whose observer runs at the base tick gets every tick's samples (observe()),
+        # and only it may skip a held sample's correction: with one correction per Ts
+        # (``observer_substeps`` 1) the fin step corrects on the newest sample, held or not,
+        # as it always did. A law with sub-steps is an ObservingLaw: its step() takes
+        # ``fin_fresh`` as its observe() does.
         self._observe = law.observe if substeps > 1 else None
-        # Only an observer with sub-steps between fin steps may skip a held sample's
-        # correction; with one correction per Ts (``observer_substeps`` 1) the fin step
-        # corrects on the newest sample, held or not, as it always did. A law with sub-steps
-        # is an ObservingLaw: its step() takes ``fin_fresh`` as its observe() does.
-        self._knows_freshness = substeps > 1
         self.law = law
         self.pd = pd
         self.decimation = decimation
@@ -87,7 +85,7 @@ class FinServo:
         """One base tick; returns the servo-valve current [A]. ``fin_fresh`` False: no new
         fin sample arrived this tick and ``fin_angle_rad`` is the held one."""
         if self._count == 0:
-            if fin_fresh or not self._knows_freshness:
+            if fin_fresh or self._observe is None:
                 sp = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)
             else:
                 sp = self.law.step(command_rad, fin_angle_rad, swash_angle_rad, False)

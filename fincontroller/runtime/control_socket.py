@@ -85,15 +85,9 @@ class Dispatcher:
             return _err("the controller loop is not running (starting or stopping)")
         loop.submit(req)
         if not req.done.wait(self.answer_timeout_s):
-            # Too slow. The loop claims a request by taking it off its queue (popleft) before
-            # it looks at it; we withdraw it with remove. Each is atomic on the deque, so
-            # exactly one side gets it, and the loop never waits for us.
-            try:
-                loop.requests.remove(req)
-            except (ValueError, IndexError):
-                pass  # the loop holds it and is applying it: wait for the real answer
-            else:
-                req.cancelled = True  # withdrawn: the loop never sees it
+            # Too slow: withdraw it, unless the loop has taken it already (then it is being
+            # applied, and the real answer follows). The loop never waits for us.
+            if loop.withdraw(req):
                 return _err(
                     f"the controller loop did not answer within {self.answer_timeout_s:g} s "
                     "(request dropped)"

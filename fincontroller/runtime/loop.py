@@ -119,16 +119,13 @@ class FakeClock:
 class Request:
     """An operator request handed to the loop; the loop answers at a tick boundary."""
 
-    __slots__ = ("accepted", "cancelled", "done", "kind", "reason", "value")
+    __slots__ = ("accepted", "done", "kind", "reason", "value")
 
     def __init__(self, kind: str, value: Any = None) -> None:
         self.kind = kind  # "mode" | "authority" | "setpoint" | "reset"
         self.value = value
         self.accepted = False
         self.reason = ""
-        # the asker gave up waiting and withdrew it from the queue before the loop took it
-        # (control_socket.Dispatcher._submit); the loop never sees a withdrawn request
-        self.cancelled = False
         self.done = threading.Event()
 
     def answer(self, d: Decision) -> None:
@@ -374,6 +371,19 @@ class ControlLoop:
         self.requests.append(req)
         return req
 
+    def withdraw(self, req: Request) -> bool:
+        """Take a queued request back (thread-safe); False once the loop has taken it.
+
+        The loop takes a request off the queue (``popleft``) before it looks at it, and this
+        removes it; each is atomic on the deque, so exactly one side gets it, and a request
+        withdrawn is never applied. ``Request`` compares by identity.
+        """
+        try:
+            self.requests.remove(req)
+        except ValueError:
+            return False
+        return True
+
     def warm_up(self, ticks: int | None = None) -> None:
         """Run the servo through a few fin steps off-line, then reset it.
 
@@ -480,7 +490,7 @@ class ControlLoop:
         self._servo_running = False
         for _ in range(3):  # repeat: a lost frame must not leave the valve energised
             self.bus.send(self._valve.refill(self._valve_msg, 0, 0.0))
-        self._send_status(NODE_STOPPING)
+        self._send_status()
         self._send_heartbeat(NODE_STOPPING)
         self._publish(self.clock.monotonic_ns())
         self.log.put(
@@ -615,7 +625,7 @@ class ControlLoop:
         self.bus.send(self._valve.refill(self._valve_msg, enable, valve * 1000.0))
         t = self.ticks
         if t % self._status_every == 0:
-            self._send_status(self._node_state())
+            self._send_status()
         if t % self._hb_every == 0:  # its own cycle, not only on ticks that send status
             self._send_heartbeat(self._node_state())
         if t % self._diag_every == 0:
@@ -864,7 +874,7 @@ class ControlLoop:
                 return NODE_DEGRADED
         return NODE_OPERATIONAL
 
-    def _send_status(self, node_state: int) -> None:
+    def _send_status(self) -> None:
         if not self.cfg.service.can_status:
             return
         tel = self.servo.telemetry

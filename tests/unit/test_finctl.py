@@ -82,7 +82,7 @@ def test_watch_refreshes(live: LiveRig) -> None:
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["watch", "--count", "-1"], "--count: must be 0 (never stop) or more"),
+        (["watch", "--count", "-1"], "--count: must be 0 or more"),
         (["watch", "--interval", "0"], "--interval: must be a positive number"),
         (["watch", "--interval", "nan"], "--interval: must be a positive number"),
     ],

@@ -15,14 +15,14 @@ from typing import Any
 
 import pytest
 
+from fincontroller.cliutil import fifo_priority
 from hil import rig as rig_module
 from hil.rig import HilRig
-from hil.rtprio import fifo_priority, raise_to_fifo
+from hil.rtprio import raise_to_fifo
 
 
 def _realtime_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> HilRig:
     monkeypatch.setattr(os, "geteuid", lambda: 0)
-    monkeypatch.setattr(rig_module.shutil, "which", lambda _name: "/usr/bin/chrt")
     r = HilRig(tmp_path / "rig", transport="serial")
     assert r.realtime
     return r
@@ -45,16 +45,22 @@ def test_the_ccu_is_started_without_chrt_and_raises_itself(
     assert argv[argv.index("--fifo") + 1] == "30"
 
 
-def test_the_plant_is_started_without_chrt_and_raises_itself(
+def test_the_plant_and_logger_are_started_without_chrt_and_raise_themselves(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     r = _realtime_rig(tmp_path, monkeypatch)
-    spawned: list[tuple[str, list[str], int | None]] = []
-    monkeypatch.setattr(r, "_spawn", lambda name, argv, fifo: spawned.append((name, argv, fifo)))
+    spawned: list[list[str]] = []
+
+    def fake_popen(argv: list[str], **_kw: Any) -> object:
+        spawned.append(argv)
+        return object()
+
+    monkeypatch.setattr(rig_module.subprocess, "Popen", fake_popen)
     r.start_plant()
-    ((name, argv, fifo),) = spawned
-    assert name == "plant" and fifo is None and "chrt" not in argv[0]
-    assert argv[argv.index("--fifo") + 1] == "45"
+    r.start_logger(tmp_path / "bus.asc")
+    for argv, prio in zip(spawned, ("45", "20"), strict=True):
+        assert "chrt" not in argv[0]
+        assert argv[argv.index("--fifo") + 1] == prio
 
 
 def test_raise_to_fifo_sets_the_calling_thread_or_says_why_not(capsys) -> None:

@@ -1,0 +1,49 @@
+"""Small pieces shared by the command-line tools: argparse value types and SIGTERM handling."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+
+
+def positive_int(text: str) -> int:
+    """An integer of at least 1 (a count of steps)."""
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
+def non_negative_int(text: str) -> int:
+    """An integer of at least 0 (0 often meaning: no limit)."""
+    n = int(text)
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {n}")
+    return n
+
+
+def positive_seconds(text: str) -> float:
+    """A finite, positive duration in seconds."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
+def fifo_priority(text: str) -> int:
+    """A SCHED_FIFO priority, 1–99."""
+    value = int(text)
+    if not 1 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is 1..99, got {value}")
+    return value
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM raise SystemExit(143), so that ``with`` blocks and ``finally`` clean up
+    (Python's default SIGTERM ends the process without them)."""
+    signal.signal(signal.SIGTERM, _raise_exit)
+
+
+def _raise_exit(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)

@@ -159,6 +159,9 @@ STATUS_FIELDS = (
     "ccu_lost",
     "e2e_errors",
     "implausible_samples",
+    "solver_fallbacks",
+    "estimator_resets",
+    "rejected_inputs",
     "bus_healthy",
     "stopping",
 )
@@ -937,7 +940,8 @@ class ControlLoop:
             b.fin_rad = self.fin_rad
             b.swash_rad = self.swash_rad
             b.command_rad = self.command_rad
-            b.planned_rad = self.servo.telemetry.planned_reference_rad
+            tel = self.servo.telemetry
+            b.planned_rad = tel.planned_reference_rad
             b.swash_setpoint_rad = self.servo.swash_setpoint_rad
             b.valve_a = self.valve_a
             b.fault_bits = self.sup.bits()
@@ -954,6 +958,9 @@ class ControlLoop:
             b.ccu_lost = self.ccu_lost
             b.e2e_errors = self.e2e_total
             b.implausible_samples = self.implausible_samples
+            b.solver_fallbacks = tel.qp_fallbacks
+            b.estimator_resets = tel.estimator_resets
+            b.rejected_inputs = tel.rejected_inputs
             b.bus_healthy = self.bus.healthy
             b.stopping = self.stopping
         finally:  # even again even if a telemetry read raised: readers must not starve
@@ -1001,6 +1008,11 @@ class ControlLoop:
             "refused_requests": s["refused"],
             "e2e_errors": s["e2e_errors"],
             "implausible_samples": s["implausible_samples"],
+            "fin_law": {  # the law's cumulative counts (FinLoopTelemetry)
+                "solver_fallbacks": s["solver_fallbacks"],
+                "estimator_resets": s["estimator_resets"],
+                "rejected_inputs": s["rejected_inputs"],
+            },
             "bus_healthy": bool(s["bus_healthy"]),
             "controller": self.cfg.controller.name,
             "loop": {

@@ -577,6 +577,27 @@ def test_an_observer_reset_in_the_law_is_a_non_finite_trip() -> None:
     r.close()
 
 
+def test_the_fin_laws_counts_are_in_the_status() -> None:
+    """Solver fallbacks, observer restarts and rejected inputs of the law reach ``status``."""
+    r, law = stub_rig()
+    active_rig(r)
+    assert r.status()["fin_law"] == {
+        "solver_fallbacks": 0,
+        "estimator_resets": 0,
+        "rejected_inputs": 0,
+    }
+    law.telemetry.qp_fallbacks = 3
+    law.telemetry.estimator_resets = 2
+    law.telemetry.rejected_inputs = 1
+    r.tick(5)
+    assert r.status()["fin_law"] == {
+        "solver_fallbacks": 3,
+        "estimator_resets": 2,
+        "rejected_inputs": 1,
+    }
+    r.close()
+
+
 class RaisingLaw(StubLaw):
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
         if self.failures:

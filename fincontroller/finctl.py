@@ -110,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def format_status(s: dict[str, Any]) -> str:
     lp = s.get("loop", {})
+    law = s.get("fin_law", {})
     faults = ", ".join(s.get("faults") or []) or "none"
     warn = ", ".join(s.get("recent_warnings") or [])
     lines = [
@@ -126,6 +127,10 @@ def format_status(s: dict[str, Any]) -> str:
         f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
         f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "
         f"overruns {lp.get('overruns')}",
+        f"counts       e2e errors {s.get('e2e_errors')}, implausible samples "
+        f"{s.get('implausible_samples')}, solver fallbacks {law.get('solver_fallbacks')}, "
+        f"observer resets {law.get('estimator_resets')}, rejected inputs "
+        f"{law.get('rejected_inputs')}",
     ]
     return "\n".join(lines)
 

@@ -578,7 +578,10 @@ def test_an_observer_reset_in_the_law_is_a_non_finite_trip() -> None:
 
 
 def test_the_fin_laws_counts_are_in_the_status() -> None:
-    """Solver fallbacks, observer restarts and rejected inputs of the law reach ``status``."""
+    """Solver fallbacks, observer restarts and rejected inputs of the law reach ``status``
+    (and the text of ``finctl status``)."""
+    from fincontroller import finctl
+
     r, law = stub_rig()
     active_rig(r)
     assert r.status()["fin_law"] == {
@@ -590,11 +593,14 @@ def test_the_fin_laws_counts_are_in_the_status() -> None:
     law.telemetry.estimator_resets = 2
     law.telemetry.rejected_inputs = 1
     r.tick(5)
-    assert r.status()["fin_law"] == {
+    s = r.status()
+    assert s["fin_law"] == {
         "solver_fallbacks": 3,
         "estimator_resets": 2,
         "rejected_inputs": 1,
     }
+    text = finctl.format_status(s)
+    assert "solver fallbacks 3, observer resets 2, rejected inputs 1" in text
     r.close()
 
 

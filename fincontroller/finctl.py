@@ -129,7 +129,7 @@ def format_status(s: dict[str, Any]) -> str:
         f"overruns {lp.get('overruns')}",
         f"counts       e2e errors {s.get('e2e_errors')}, implausible samples "
         f"{s.get('implausible_samples')}, solver fallbacks {law.get('solver_fallbacks')}, "
-        f"observer resets {law.get('estimator_resets')}, rejected inputs "
+        f"estimator resets {law.get('estimator_resets')}, rejected inputs "
         f"{law.get('rejected_inputs')}",
     ]
     return "\n".join(lines)

@@ -578,8 +578,9 @@ def test_an_observer_reset_in_the_law_is_a_non_finite_trip() -> None:
 
 
 def test_the_fin_laws_counts_are_in_the_status() -> None:
-    """Solver fallbacks, observer restarts and rejected inputs of the law reach ``status``
-    (and the text of ``finctl status``)."""
+    """Solver fallbacks, estimator resets and rejected inputs of the law reach ``status``
+    (and the text of ``finctl status``). A new estimator reset is also a non_finite trip
+    (see the test above), so the counts are read in FAULT: they are published in any mode."""
     from fincontroller import finctl
 
     r, law = stub_rig()
@@ -599,8 +600,9 @@ def test_the_fin_laws_counts_are_in_the_status() -> None:
         "estimator_resets": 2,
         "rejected_inputs": 1,
     }
+    assert s["mode"] == "FAULT" and "non_finite" in s["faults"]
     text = finctl.format_status(s)
-    assert "solver fallbacks 3, observer resets 2, rejected inputs 1" in text
+    assert "solver fallbacks 3, estimator resets 2, rejected inputs 1" in text
     r.close()
 
 

@@ -25,6 +25,7 @@ from typing import Any
 
 import can
 
+from fincontroller.bench.host import read_cpu_ticks, steal_fraction
 from fincontroller.cliutil import positive_seconds
 
 DEG = math.pi / 180.0
@@ -154,16 +155,6 @@ def empty_loop_lateness(rate_hz: int, ticks: int, spin_us: int) -> dict[str, Any
     return {"lateness_us": percentiles_us(late), "missed_ticks": missed}
 
 
-def _steal_ticks() -> int | None:
-    """Cumulative steal time of all CPUs (USER_HZ ticks) from /proc/stat, if available."""
-    try:
-        with open("/proc/stat", encoding="ascii") as f:
-            fields = f.readline().split()
-        return int(fields[8])
-    except (OSError, IndexError, ValueError):
-        return None
-
-
 def run_bench(
     rate_hz: int,
     seconds: float,
@@ -217,12 +208,13 @@ def run_bench(
             trips.append({"tripped": f["tripped"], "from": f["from"]})
 
     base = empty_loop_lateness(rate_hz, ticks, cfg.loop.spin_us) if baseline else None
-    load0, steal0 = os.getloadavg(), _steal_ticks()
+    load0, steal0 = os.getloadavg(), read_cpu_ticks()
     wall0 = time.perf_counter()
     loop.start()
     loop.run(max_ticks=ticks)
     wall = time.perf_counter() - wall0
-    load1, steal1 = os.getloadavg(), _steal_ticks()
+    load1, steal1 = os.getloadavg(), read_cpu_ticks()
+    stolen = 0 if steal0 is None or steal1 is None else steal1.steal - steal0.steal  # USER_HZ
     loop.log.drain(watch)
     status = loop.status()
     node.close()
@@ -249,7 +241,8 @@ def run_bench(
         "supervision_overrides": [] if production_limits else list(BENCH_LIMITS),
         "baseline_empty_loop": base,
         "loadavg_1min": [round(load0[0], 2), round(load1[0], 2)],
-        "steal_s": None if steal0 is None or steal1 is None else (steal1 - steal0) / 100.0,
+        "steal_s": None if steal0 is None or steal1 is None else stolen / 100.0,
+        "steal_fraction": steal_fraction(steal0, steal1),
         "realtime": rt,
         "python": sys.version.split()[0],
     }

@@ -11,8 +11,10 @@ import time
 
 import pytest
 
+from fincontroller.bench.host import read_cpu_ticks, steal_fraction
 from hil.rig import hil_metrics, load_plant_trace
 from hil.sim import simulate
+from hil.stalls import judge_runs
 from tests.hil.conftest import rerun_if_rig_stalled
 
 pytestmark = [pytest.mark.hil, rerun_if_rig_stalled]
@@ -46,27 +48,40 @@ def test_step_with_mpc_over_can(tmp_path):
     wrong over CAN fails all five. (Three were not enough on 2026-12-13: one CI run had plant
     stalls of 20–44 ms in all three, with overshoot 0.6 % and 2.2 %.) A run that cannot
     start its step (the daemon tripped before it, e.g. on a start-up stall) counts as a miss.
+    If every run missed while the host stole more than 10 % of the VM's CPU time
+    (``hil.stalls.judge_runs``), the test is skipped with the figures: no bound holds then.
     """
     offline = simulate("step-0-40", "mpc").metrics
     runs = []
+    outcomes: list[tuple[bool, float | None]] = []
     for attempt in range(5):
+        before = read_cpu_ticks()
         try:
             hil = _hil_step(tmp_path / f"run{attempt}", "mpc")
         except RuntimeError as exc:  # e.g. a trip before the step (a stall at start-up)
-            runs.append({"error": str(exc)})
-            print(f"run {attempt}: {exc}")
-            continue
+            hil = {"error": str(exc)}
+        steal = steal_fraction(before, read_cpu_ticks())
+        hil["host_steal_fraction"] = steal
         runs.append(hil)
+        if "error" in hil:
+            print(f"run {attempt}: {hil['error']} (host steal {steal})")
+            outcomes.append((False, steal))
+            continue
         print(f"run {attempt}: HIL {hil['settling_time_s']} s {hil['overshoot_pct']} %, "
-              f"plant stall max {hil['plant_stall_max_ms']} ms, "
+              f"plant stall max {hil['plant_stall_max_ms']} ms, host steal {steal}, "
               f"offline {offline['settling_time_s']} s {offline['overshoot_pct']} %")  # fmt: skip
         ts = hil["settling_time_s"]
-        if (
+        ok = (
             ts is not None
             and abs(ts - offline["settling_time_s"]) <= 0.10 * offline["settling_time_s"]
             and hil["overshoot_pct"] <= 0.5
-        ):
+        )
+        outcomes.append((ok, steal))
+        if ok:
             return
+    verdict = judge_runs(outcomes)
+    if verdict.voided:
+        pytest.skip(f"{verdict.reason}; runs {runs}")
     pytest.fail(f"no run within bounds: {runs}; offline {offline}")
 
 

@@ -254,3 +254,24 @@ def test_marker_reruns_only_a_failure_after_a_rig_stall(pytester: pytest.Pyteste
     result = pytester.runpytest_inprocess("-p", "rerunfailures", "-q")
     outcomes = result.parseoutcomes()
     assert (outcomes.get("passed"), outcomes.get("failed"), outcomes.get("rerun")) == (1, 1, 1)
+
+
+def test_a_run_within_bounds_passes_even_on_a_starved_host() -> None:
+    from hil.stalls import judge_runs
+
+    verdict = judge_runs([(False, 0.3), (True, 0.4)])
+    assert verdict.passed and not verdict.voided
+
+
+def test_misses_are_voided_only_when_every_run_was_starved() -> None:
+    from hil.stalls import STEAL_VOID_FRACTION, judge_runs
+
+    starved = STEAL_VOID_FRACTION + 0.05
+    voided = judge_runs([(False, starved), (False, 0.29)])
+    assert not voided.passed and voided.voided
+    assert "15 %" in voided.reason and "29 %" in voided.reason
+    # one miss with the CPU given, or with steal unknown, fails the series
+    for calm in (0.0, STEAL_VOID_FRACTION, None):
+        verdict = judge_runs([(False, starved), (False, calm)])
+        assert not verdict.passed and not verdict.voided
+    assert not judge_runs([]).voided

@@ -46,39 +46,63 @@ def read_stalls(logs: list[Path], since_mono: float = 0.0, min_ms: float = 0.0) 
     return sorted(out, key=lambda s: s.end_mono)
 
 
-#: A HIL run during which the host stole more than this share of the VM's CPU time
-#: (``/proc/stat``, fincontroller/bench/host.py) does not count as a miss: on 2026-12-19 a
-#: phase of 22–29 % steal starved the daemon (820–1290 overruns in a 5 s run, docs/hil.md),
-#: whatever the code. A calm host steals well under 1 %.
+#: A HIL run that misses its bounds does not count as a miss when the host starved the VM:
+#: the host stole more than this share of all the VM's CPU time over the run (``/proc/stat``,
+#: fincontroller/bench/host.py; idle time is in the denominator, as in ``vmstat``) ...
 STEAL_VOID_FRACTION = 0.10
+#: ... and a 1 s sleep-loop probe just before the run (``hil.jitter.measure``, before the rig
+#: starts, so the code under test cannot move it) woke up later than this at its p99. A calm
+#: host gives 0.07–0.15 ms; the bad phase of 2026-12-19 gave 0.9–2.1 ms, with per-second
+#: samples of 22–29 % steal in one rig run, and 820–1290 daemon overruns in 4–6.5 s (docs/hil.md).
+PROBE_VOID_P99_MS = 0.5
+
+
+@dataclass(frozen=True)
+class RigRun:
+    """One HIL run as the step test judges it."""
+
+    within_bounds: bool
+    host_steal: float | None  # share of the CPU time the host stole over the run, 0…1
+    probe_p99_ms: float | None  # sleep lateness p99 of the probe before the run
 
 
 @dataclass(frozen=True)
 class RunVerdict:
-    """Outcome of a series of HIL runs: ``passed``, ``voided`` (every miss came with host steal
-    above :data:`STEAL_VOID_FRACTION`) or neither (a miss on a host that gave the CPU)."""
+    """Outcome of a series of HIL runs: ``passed``, ``voided`` (every run missed on a starved
+    host, see :func:`judge_runs`) or neither (a miss on a host that gave the CPU)."""
 
     passed: bool
     voided: bool
     reason: str
 
 
-def judge_runs(runs: list[tuple[bool, float | None]]) -> RunVerdict:
-    """``runs``: (within bounds, host steal fraction or None) per run, in order.
+def starved(run: RigRun) -> bool:
+    """The host starved the VM during ``run``: both signs, each above its limit."""
+    return (
+        run.host_steal is not None
+        and run.host_steal > STEAL_VOID_FRACTION
+        and run.probe_p99_ms is not None
+        and run.probe_p99_ms > PROBE_VOID_P99_MS
+    )
 
-    One run within bounds passes (a run may pass even on a starved host). Without one, the
-    series is voided only if every run stole more than :data:`STEAL_VOID_FRACTION`; a single
-    miss with the CPU given (or steal unknown) fails it.
-    """
-    if any(ok for ok, _ in runs):
+
+def judge_runs(runs: list[RigRun]) -> RunVerdict:
+    """One run within bounds passes (even on a starved host). Without one, the series is
+    voided only if every run was :func:`starved`; a single miss on a host that gave the CPU
+    (or whose figures are unknown) fails it."""
+    if any(r.within_bounds for r in runs):
         return RunVerdict(True, False, "a run within bounds")
-    steals = [s for _, s in runs]
-    if runs and all(s is not None and s > STEAL_VOID_FRACTION for s in steals):
-        shares = ", ".join(f"{100 * s:.0f} %" for s in steals if s is not None)
+    if runs and all(starved(r) for r in runs):
+        figures = ", ".join(
+            f"{100 * (r.host_steal or 0.0):.0f} % steal, probe p99 {r.probe_p99_ms:.2f} ms"
+            for r in runs
+        )
         return RunVerdict(
             False,
             True,
-            f"every run missed with the host stealing > {100 * STEAL_VOID_FRACTION:.0f} % of "
-            f"the CPU time ({shares}): the host gave no real-time floor",
+            f"every run missed on a starved host ({figures}; limits "
+            f"{100 * STEAL_VOID_FRACTION:.0f} % and {PROBE_VOID_P99_MS} ms): no real-time floor",
         )
-    return RunVerdict(False, False, "a run missed with the CPU given to the VM")
+    if not runs:
+        return RunVerdict(False, False, "no run")
+    return RunVerdict(False, False, "a run missed on a host that was not starved")

@@ -42,4 +42,4 @@ def steal_fraction(before: CpuTicks | None, after: CpuTicks | None) -> float | N
     total = after.total - before.total
     if total <= 0:
         return None
-    return (after.steal - before.steal) / total
+    return max(0.0, (after.steal - before.steal) / total)  # ≥ 0 across a CPU hot-unplug

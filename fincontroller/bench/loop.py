@@ -214,7 +214,6 @@ def run_bench(
     loop.run(max_ticks=ticks)
     wall = time.perf_counter() - wall0
     load1, steal1 = os.getloadavg(), read_cpu_ticks()
-    stolen = 0 if steal0 is None or steal1 is None else steal1.steal - steal0.steal  # USER_HZ
     loop.log.drain(watch)
     status = loop.status()
     node.close()
@@ -241,7 +240,9 @@ def run_bench(
         "supervision_overrides": [] if production_limits else list(BENCH_LIMITS),
         "baseline_empty_loop": base,
         "loadavg_1min": [round(load0[0], 2), round(load1[0], 2)],
-        "steal_s": None if steal0 is None or steal1 is None else stolen / 100.0,
+        "steal_s": None
+        if steal0 is None or steal1 is None
+        else (steal1.steal - steal0.steal) / os.sysconf("SC_CLK_TCK"),
         "steal_fraction": steal_fraction(steal0, steal1),
         "realtime": rt,
         "python": sys.version.split()[0],
@@ -454,7 +455,11 @@ def main(args: argparse.Namespace) -> int:
     if out["baseline_empty_loop"]:
         b = out["baseline_empty_loop"]["lateness_us"]
         print(f"empty loop (machine) lateness us  p50 {b['p50']}  p99 {b['p99']}  max {b['max']}")
-    print(f"load average {out['loadavg_1min']}  steal {out['steal_s']} s")
+    share = out["steal_fraction"]
+    print(
+        f"load average {out['loadavg_1min']}  steal {out['steal_s']} s"
+        + ("" if share is None else f" ({100 * share:.1f} % of the CPU time)")
+    )
     if out["supervision_overrides"]:
         print(f"bench supervision overrides: {' '.join(out['supervision_overrides'])}")
     return 0

@@ -12,9 +12,10 @@ import time
 import pytest
 
 from fincontroller.bench.host import read_cpu_ticks, steal_fraction
+from hil.jitter import measure as jitter_probe
 from hil.rig import hil_metrics, load_plant_trace
 from hil.sim import simulate
-from hil.stalls import judge_runs
+from hil.stalls import RigRun, judge_runs
 from tests.hil.conftest import rerun_if_rig_stalled
 
 pytestmark = [pytest.mark.hil, rerun_if_rig_stalled]
@@ -48,27 +49,32 @@ def test_step_with_mpc_over_can(tmp_path):
     wrong over CAN fails all five. (Three were not enough on 2026-12-13: one CI run had plant
     stalls of 20–44 ms in all three, with overshoot 0.6 % and 2.2 %.) A run that cannot
     start its step (the daemon tripped before it, e.g. on a start-up stall) counts as a miss.
-    If every run missed while the host stole more than 10 % of the VM's CPU time
-    (``hil.stalls.judge_runs``), the test is skipped with the figures: no bound holds then.
+    If every run missed on a starved host (the host stole more than 10 % of the CPU time
+    over the run and a sleep-loop probe before it woke up late: ``hil.stalls.judge_runs``),
+    the test is skipped with the figures: the bounds are not judged on such a host.
     """
     offline = simulate("step-0-40", "mpc").metrics
     runs = []
-    outcomes: list[tuple[bool, float | None]] = []
+    judged: list[RigRun] = []
     for attempt in range(5):
+        probe = jitter_probe(1.0)["p99"]  # before the rig starts: the code under test idle
         before = read_cpu_ticks()
         try:
             hil = _hil_step(tmp_path / f"run{attempt}", "mpc")
         except RuntimeError as exc:  # e.g. a trip before the step (a stall at start-up)
             hil = {"error": str(exc)}
         steal = steal_fraction(before, read_cpu_ticks())
-        hil["host_steal_fraction"] = steal
+        hil["host_steal_fraction"], hil["probe_p99_ms"] = steal, probe
         runs.append(hil)
+        host = (
+            f"host steal {'?' if steal is None else f'{100 * steal:.1f} %'}, probe p99 {probe} ms"
+        )
         if "error" in hil:
-            print(f"run {attempt}: {hil['error']} (host steal {steal})")
-            outcomes.append((False, steal))
+            print(f"run {attempt}: {hil['error']} ({host})")
+            judged.append(RigRun(False, steal, probe))
             continue
         print(f"run {attempt}: HIL {hil['settling_time_s']} s {hil['overshoot_pct']} %, "
-              f"plant stall max {hil['plant_stall_max_ms']} ms, host steal {steal}, "
+              f"plant stall max {hil['plant_stall_max_ms']} ms, {host}, "
               f"offline {offline['settling_time_s']} s {offline['overshoot_pct']} %")  # fmt: skip
         ts = hil["settling_time_s"]
         ok = (
@@ -76,13 +82,13 @@ def test_step_with_mpc_over_can(tmp_path):
             and abs(ts - offline["settling_time_s"]) <= 0.10 * offline["settling_time_s"]
             and hil["overshoot_pct"] <= 0.5
         )
-        outcomes.append((ok, steal))
+        judged.append(RigRun(ok, steal, probe))
         if ok:
             return
-    verdict = judge_runs(outcomes)
+    verdict = judge_runs(judged)
     if verdict.voided:
         pytest.skip(f"{verdict.reason}; runs {runs}")
-    pytest.fail(f"no run within bounds: {runs}; offline {offline}")
+    pytest.fail(f"no run within bounds ({verdict.reason}): {runs}; offline {offline}")
 
 
 def test_mode_changes_from_finctl_and_ccu_respect_authority(session):

@@ -257,21 +257,29 @@ def test_marker_reruns_only_a_failure_after_a_rig_stall(pytester: pytest.Pyteste
 
 
 def test_a_run_within_bounds_passes_even_on_a_starved_host() -> None:
-    from hil.stalls import judge_runs
+    from hil.stalls import RigRun, judge_runs
 
-    verdict = judge_runs([(False, 0.3), (True, 0.4)])
+    verdict = judge_runs([RigRun(False, 0.3, 2.0), RigRun(True, 0.4, 2.0)])
     assert verdict.passed and not verdict.voided
 
 
-def test_misses_are_voided_only_when_every_run_was_starved() -> None:
-    from hil.stalls import STEAL_VOID_FRACTION, judge_runs
+def test_misses_are_voided_only_when_every_run_was_starved_on_both_signs() -> None:
+    from hil.stalls import PROBE_VOID_P99_MS, STEAL_VOID_FRACTION, RigRun, judge_runs
 
-    starved = STEAL_VOID_FRACTION + 0.05
-    voided = judge_runs([(False, starved), (False, 0.29)])
+    steal, late = STEAL_VOID_FRACTION + 0.05, PROBE_VOID_P99_MS + 1.0
+    voided = judge_runs([RigRun(False, steal, late), RigRun(False, 0.29, 2.1)])
     assert not voided.passed and voided.voided
-    assert "15 %" in voided.reason and "29 %" in voided.reason
-    # one miss with the CPU given, or with steal unknown, fails the series
-    for calm in (0.0, STEAL_VOID_FRACTION, None):
-        verdict = judge_runs([(False, starved), (False, calm)])
-        assert not verdict.passed and not verdict.voided
+    assert "15 % steal" in voided.reason and "2.10 ms" in voided.reason
+    # one run on a host that was not starved by either sign (or whose figure is unknown)
+    # fails the series: steal alone could come from the code under test itself
+    for calm in (
+        RigRun(False, 0.0, late),
+        RigRun(False, STEAL_VOID_FRACTION, late),
+        RigRun(False, None, late),
+        RigRun(False, steal, 0.07),
+        RigRun(False, steal, PROBE_VOID_P99_MS),
+        RigRun(False, steal, None),
+    ):
+        verdict = judge_runs([RigRun(False, steal, late), calm])
+        assert not verdict.passed and not verdict.voided, calm
     assert not judge_runs([]).voided

@@ -6,10 +6,14 @@ of a socat pty pair — see :mod:`fincontroller.can.ptypair`) and ``virtual`` (i
 
 :class:`ManagedBus` is what the loop talks to. Its receive and send calls never block
 (beyond a bounded partial-frame wait on ``serial``) and never raise: errors are counted,
-a vanished bus (device gone, ``OSError``, hang-up, or ``max_consecutive_errors`` failures in
-a row) turns ``healthy`` False and closes the underlying bus, and :meth:`ManagedBus.reconnect`
-reopens it with exponential backoff measured on the *caller's* clock — nothing here sleeps.
-The runtime maps ``healthy == False`` to the ``bus`` fault.
+a vanished bus (device gone, ``OSError``, hang-up, or ``max_consecutive_errors`` failed sends
+in a row, or failed receives in a row: each direction counts its own streak) turns
+``healthy`` False and closes the underlying bus, and :meth:`ManagedBus.reconnect` reopens it
+with exponential backoff measured on the *caller's* clock — nothing here sleeps. A reopened
+bus is *proven* once a frame has been sent on it; one that goes down again before that
+counts as a failed open (the backoff grows, the next attempt waits for it), so a device that
+opens but cannot send is not reopened every tick. The runtime maps a bus that is not
+``healthy`` or not yet ``proven`` to the ``bus`` fault.
 
 Opening a python-can bus is a blocking call (up to tens of ms for serial), so a real-time
 owner does not call :meth:`ManagedBus.reconnect`: :class:`Reconnector`
@@ -214,8 +218,11 @@ class ManagedBus:
         self.frames_received = 0
         self.frames_filtered = 0
         self.last_error = ""
-        self._consecutive = 0
+        self._send_errors_in_row = 0
+        self._recv_errors_in_row = 0
         self._opened_once = False
+        self.proven = False  # a frame was sent on the bus in use (the first open: assumed)
+        self._unproven_drop = False  # the last bus went down before it was proven
         self._backoff_s = cfg.reconnect_initial_s
         self._next_attempt_s = float("-inf")
         self.reconnector: Reconnector | None = None
@@ -259,14 +266,19 @@ class ManagedBus:
             self._poll.register(fd, select.POLLIN | _POLL_BAD)
         if self._opened_once:
             self.reconnects += 1
+        # The first open is trusted until it fails; a reopened bus proves itself by sending a
+        # frame, and only then is the backoff reset (see the module docstring).
+        self.proven = not self._opened_once
         self._opened_once = True
-        self._consecutive = 0
-        self._backoff_s = self.cfg.reconnect_initial_s
+        self._send_errors_in_row = 0
+        self._recv_errors_in_row = 0
         self._next_attempt_s = float("-inf")
         self.healthy = True
 
     def _drop(self) -> None:
         bus, self.bus, self._poll = self.bus, None, None
+        if bus is not None and not self.proven:
+            self._unproven_drop = True  # before healthy turns False: the worker reads both
         self.healthy = False
         if bus is not None:
             try:
@@ -274,11 +286,11 @@ class ManagedBus:
             except Exception as exc:  # already broken: nothing more to do than note it
                 self.last_error = f"shutdown: {type(exc).__name__}: {exc}"
 
-    def _error(self, exc: BaseException, *, vanished: bool = False) -> None:
+    def _error(self, exc: BaseException, in_row: int = 1) -> None:
+        """Count a failed operation; ``in_row``: failures in a row of that direction."""
         self.error_count += 1
-        self._consecutive += 1
         self.last_error = f"{type(exc).__name__}: {exc}"
-        if vanished or _is_vanish(exc) or self._consecutive >= self.cfg.max_consecutive_errors:
+        if _is_vanish(exc) or in_row >= self.cfg.max_consecutive_errors:
             self._drop()
 
     def reconnect(self, now_s: float) -> bool:
@@ -304,6 +316,12 @@ class ManagedBus:
         worker thread while the bus is down; then the owner's calls touch nothing of this
         (``send`` counts ``send_failures`` only, ``drain`` reads nothing).
         """
+        if self._unproven_drop:
+            # the last bus went down before it sent a frame: that open counts as failed
+            self._unproven_drop = False
+            self._next_attempt_s = now_s + self._backoff_s
+            self._backoff_s = min(2.0 * self._backoff_s, self.cfg.reconnect_max_s)
+            return None
         if now_s < self._next_attempt_s:
             return None
         bus = self._try_open()
@@ -375,9 +393,10 @@ class ManagedBus:
             msg = bus.recv(timeout=0)
         except Exception as exc:
             self.recv_errors += 1
-            self._error(exc)
+            self._recv_errors_in_row += 1
+            self._error(exc, self._recv_errors_in_row)
             return None, False
-        self._consecutive = 0
+        self._recv_errors_in_row = 0
         if msg is None:
             # serial: a resynchronisation byte was consumed; more may follow
             return None, self._poll is not None
@@ -428,9 +447,13 @@ class ManagedBus:
             return False
         except Exception as exc:
             self.send_failures += 1
-            self._error(exc)
+            self._send_errors_in_row += 1
+            self._error(exc, self._send_errors_in_row)
             return False
-        self._consecutive = 0
+        self._send_errors_in_row = 0
+        if not self.proven:
+            self.proven = True
+            self._backoff_s = self.cfg.reconnect_initial_s
         self.frames_sent += 1
         return True
 
@@ -440,6 +463,7 @@ class ManagedBus:
             "interface": self.cfg.interface,
             "channel": self.cfg.channel,
             "healthy": self.healthy,
+            "proven": self.proven,
             "error_count": self.error_count,
             "send_failures": self.send_failures,
             "recv_errors": self.recv_errors,

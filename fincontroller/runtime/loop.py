@@ -593,7 +593,9 @@ class ControlLoop:
             )
         )
         self._estimator_resets_seen = tel.estimator_resets  # the law recovered; still a NaN
-        x.bus_healthy = self.bus.healthy
+        # a reopened ManagedBus counts once it has sent a frame (``proven``), so a device that
+        # opens but cannot send stays a bus fault instead of flickering healthy
+        x.bus_healthy = self.bus.healthy and getattr(self.bus, "proven", True)
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)
         x.fin_new = False

@@ -253,6 +253,35 @@ def test_vanished_device_goes_down_at_once_and_reconnect_backs_off() -> None:
     assert bus.send(_fin(codec, 1.0)) and len(opened[-1].sent) == 1
 
 
+def test_a_reopened_bus_is_proven_by_a_send_and_an_unproven_drop_backs_off() -> None:
+    codec = Codec()
+    down = OSError(errno.ENETDOWN, "Network is down")
+    opened: list[_ScriptedBus] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        # the second to the fourth bus: the first send finds the device down
+        opened.append(_ScriptedBus(send_errors=[down] if 1 <= len(opened) <= 3 else []))
+        return opened[-1]
+
+    cfg = BusConfig(reconnect_initial_s=0.1, reconnect_max_s=0.25)
+    bus = ManagedBus(cfg, opener=opener)
+    assert bus.healthy and bus.proven  # the first open is trusted until it fails
+    msg = _fin(codec, 0.0)
+    bus._error(OSError(errno.EIO, "Input/output error"))  # a proven bus vanishes
+    assert bus.reconnect(10.0) and bus.healthy and not bus.proven  # reopened at once
+    assert not bus.send(msg) and not bus.healthy  # down before it sent a frame
+    assert not bus.reconnect(10.0)  # that counts as a failed open: wait 0.1 s
+    assert bus.next_attempt_s == pytest.approx(10.1) and len(opened) == 2
+    assert bus.reconnect(10.1) and not bus.send(msg)  # again unproven and down
+    assert not bus.reconnect(10.1) and bus.next_attempt_s == pytest.approx(10.3)  # 0.2 s
+    assert bus.reconnect(10.3) and not bus.send(msg)
+    assert not bus.reconnect(10.3) and bus.next_attempt_s == pytest.approx(10.55)  # capped
+    assert bus.reconnect(10.55) and bus.send(msg) and bus.proven  # proven: backoff reset
+    assert bus.stats()["proven"] and bus.reconnects == 4 and len(opened) == 5
+    bus._error(OSError(errno.EIO, "Input/output error"))
+    assert bus.reconnect(10.6)  # a proven bus that vanishes is reopened at once, as before
+
+
 def test_background_reconnect_keeps_the_backoff_and_the_owner_only_adopts() -> None:
     """The worker's part (work) opens with the backoff; the owner's poll never opens."""
     codec = Codec()

@@ -6,6 +6,7 @@ of that very tick is neutral; reset works only once the cause is gone.
 
 from __future__ import annotations
 
+import errno
 import itertools
 import json
 import math
@@ -337,6 +338,73 @@ def test_a_down_bus_is_reopened_off_the_tick_and_swapped_in() -> None:
     assert r.request("reset").accepted
     active_rig(r)
     r.close()
+
+
+class _SendDeadBus(can.BusABC):
+    """A bus that opens and receives, but whose every send finds the device down."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        super().__init__(channel="send-dead")
+        self._inner = inner
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self._inner.recv(timeout=0), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Failed to transmit") from OSError(errno.ENETDOWN, "down")
+
+    def shutdown(self) -> None:
+        self._inner.shutdown()
+        super().shutdown()
+
+
+def test_a_bus_that_reopens_but_cannot_send_backs_off_and_trips() -> None:
+    """Before: each reopen reset the backoff and counted as healthy for one tick, so such a
+    bus was reopened every other tick (501 opens in 1 s) and the bus fault never tripped."""
+    opens: list[int] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        bus = open_bus(cfg, LOOP_INPUTS, install_filters=False)
+        opens.append(1)
+        return bus if len(opens) == 1 else _SendDeadBus(bus)
+
+    r = Rig(opener=opener)
+    active_rig(r)
+    rc = r.loop.bus.reconnect_in_background(clock=lambda: r.clock.now_ns * 1e-9, thread=False)
+    r.clock.hooks.insert(0, lambda deadline: rc.work())
+    r.loop.bus.bus.shutdown()  # the device goes away; it comes back unable to send
+    r.tick(1000)
+    r.flush()
+    assert r.mode is Mode.FAULT and "bus" in r.status()["faults"]
+    # reopened at once, then after 0.1, 0.2, 0.4 s of backoff (reconnect_initial_s 0.1)
+    assert 3 <= len(opens) - 1 <= 5, opens
+    assert not r.loop.bus.proven
+    r.close()
+
+
+def test_sends_failing_in_a_row_take_the_bus_down_while_frames_still_arrive() -> None:
+    """Before: every successful receive reset the error streak, so a bus that could not send
+    (ENOBUFS: transmit queue full) but still received stayed healthy for ever."""
+    opens: list[int] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        bus = open_bus(cfg, LOOP_INPUTS, install_filters=False)
+        opens.append(1)
+        return _FullQueueBus(bus) if len(opens) == 1 else bus
+
+    r = Rig(opener=opener)
+    for _ in range(20):  # the node's frames keep arriving; no valve frame leaves
+        r.tick()
+        if not r.loop.bus.healthy:
+            break
+    assert not r.loop.bus.healthy
+    assert r.loop.bus.send_failures >= 3 and r.loop.bus.frames_received > 0
+    r.close()
+
+
+class _FullQueueBus(_SendDeadBus):
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Failed to transmit") from OSError(errno.ENOBUFS, "full")
 
 
 class RaisingBus(FlakyBus):

@@ -264,6 +264,31 @@ class Supervisor:
             return Level.TRIP if x.now_ns - x.start_ns > self._grace_ns else Level.NONE
         return Level.TRIP if x.now_ns - last > timeout_ns else Level.NONE
 
+    def _judge_travel(self, mag: float, servo_active: bool, now: int) -> None:
+        """Over-travel of a plausible sample |fin| = ``mag`` [rad].
+
+        It trips while the servo drives the fin further out beyond the limit. Resting beyond
+        it with the servo off (after the trip, or pushed there) is a warning, so that a reset
+        is possible and the servo can bring the fin back in — as a steering gear's limit
+        cuts the outward drive only. "Further out" during such a recovery is judged against
+        the innermost angle seen since it began, with a band for sensor noise and vibration
+        at the stop (sample to sample, one noisy sample re-tripped at once).
+        """
+        lim, set_ = self.limits, self._set
+        if mag <= lim.over_travel_rad:
+            self._travel_min = math.inf  # inside: the next crossing is no recovery
+            set_(self._travel, Level.NONE, now)
+        elif not servo_active:
+            self._travel_min = mag  # at rest beyond the limit: a servo start recovers
+            set_(self._travel, Level.WARNING, now)
+        elif self._travel_min == math.inf:  # driven out across the limit
+            set_(self._travel, Level.TRIP, now)
+        else:  # recovering: a trip only if driven further out than the band
+            if mag < self._travel_min:
+                self._travel_min = mag
+            outward = mag > self._travel_min + lim.over_travel_band_rad
+            set_(self._travel, Level.TRIP if outward else Level.WARNING, now)
+
     def _e2e(self, f: FaultState, bad: bool, in_row: int, now: int) -> None:
         if in_row >= self.limits.e2e_trip_consecutive:
             self._set(f, Level.TRIP, now)
@@ -306,27 +331,11 @@ class Supervisor:
                 set_(self._range, Level.WARNING, now)
             else:
                 set_(self._range, Level.NONE, now)
-            # Over-travel trips while the servo drives the fin further out beyond the limit.
-            # Resting beyond it with the servo off (after the trip, or pushed there) is a
-            # warning, so that a reset is possible and the servo can bring the fin back in —
-            # as a steering gear's limit cuts the outward drive only.
-            # "Further out" during such a recovery is judged against the innermost angle
-            # seen since it began, with a band for sensor noise and vibration at the stop
-            # (sample to sample, one noisy sample re-tripped at once).
-            mag = abs(fin)
-            if mag <= lim.over_travel_rad:
-                self._travel_min = math.inf  # inside: the next crossing is no recovery
-                set_(self._travel, Level.NONE, now)
-            elif not x.servo_active:
-                self._travel_min = mag  # at rest beyond the limit: a servo start recovers
-                set_(self._travel, Level.WARNING, now)
-            elif self._travel_min == math.inf:  # driven out across the limit
-                set_(self._travel, Level.TRIP, now)
-            else:  # recovering: a trip only if driven further out than the band
-                if mag < self._travel_min:
-                    self._travel_min = mag
-                outward = mag > self._travel_min + lim.over_travel_band_rad
-                set_(self._travel, Level.TRIP if outward else Level.WARNING, now)
+            # Over-travel is judged on plausible samples only: one corrupt but CRC-valid
+            # reading beyond the limit is the range check's (3 in a row trip), not a trip of
+            # its own; a fin truly beyond the limit gets there at a plausible rate.
+            if not bad:
+                self._judge_travel(abs(fin), x.servo_active, now)
 
         if x.servo_active and math.isfinite(fin):
             if abs(x.command_rad - fin) > lim.follow_up_band_rad:

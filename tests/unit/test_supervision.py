@@ -141,9 +141,10 @@ def test_fin_out_of_range_and_implausible_rate() -> None:
     r.x.servo_active = True
     r.tick()
     r.x.fin_rad = math.radians(50.0)  # beyond the sensor's plausible range (and a jump)
-    assert r.tick() == ["over_travel"]
+    assert r.tick() == []
     assert r.level("fin_out_of_range") is Level.WARNING
     assert r.tick(2) == ["fin_out_of_range"]
+    assert r.level("over_travel") is Level.NONE  # implausible samples judge no over-travel
     r2 = Rig()
     r2.tick()
     for i in range(3):  # +1° per ms = 1000°/s: implausible
@@ -171,6 +172,20 @@ def test_burst_of_fin_frames_is_not_a_jump() -> None:
     assert out == ["fin_out_of_range"]
 
 
+def test_one_corrupt_sample_beyond_the_limit_is_no_over_travel_trip() -> None:
+    """Before: a single CRC-valid reading of 44.5° from a fin at 0° (44 500°/s) tripped
+    over_travel at once, although the range check needs 3 implausible samples in a row."""
+    r = Rig()
+    r.x.servo_active = True
+    r.tick()
+    r.x.fin_rad = math.radians(44.5)
+    assert r.tick() == [] and r.level("over_travel") is Level.NONE
+    r.x.fin_rad = 0.0  # the next sample is the fin again (a jump back: also implausible)
+    assert r.tick() == [] and r.level("fin_out_of_range") is Level.WARNING
+    assert r.tick() == [] and r.level("fin_out_of_range") is Level.NONE
+    assert r.sup.latched() == []
+
+
 def test_over_travel_threshold() -> None:
     r = Rig()
     r.x.servo_active = True
@@ -184,9 +199,9 @@ def test_over_travel_threshold() -> None:
 def test_over_travel_at_rest_beyond_the_limit_lets_a_reset_bring_it_back() -> None:
     r = Rig()
     r.x.servo_active = True
-    r.x.fin_rad = math.radians(43.9)
+    r.x.fin_rad = math.radians(43.95)
     r.tick()
-    r.x.fin_rad = math.radians(44.5)  # overshoot into the stop while driven: trip
+    r.x.fin_rad = math.radians(44.05)  # overshoot into the stop while driven (100°/s): trip
     assert r.tick() == ["over_travel"]
     r.x.servo_active = False  # FAULT: valve neutral, the fin rests at the stop
     r.x.fin_rad = math.radians(45.0)
@@ -199,8 +214,13 @@ def test_over_travel_at_rest_beyond_the_limit_lets_a_reset_bring_it_back() -> No
         r.x.fin_rad = math.radians(45.0 - 0.05 * i)
         assert r.tick() == []
     assert r.level("over_travel") is Level.NONE
-    r.x.fin_rad = math.radians(44.05)  # driven out again: trips
-    assert r.tick() == ["over_travel"]
+    out: list[str] = []
+    for i in range(1, 10):  # driven out again at 100°/s: trips on crossing the limit
+        r.x.fin_rad = math.radians(43.55 + 0.1 * i)
+        out = r.tick()
+        if out:
+            break
+    assert out == ["over_travel"] and r.x.fin_rad > LIM.over_travel_rad
 
 
 def test_over_travel_recovery_tolerates_sensor_noise_at_the_stop() -> None:
@@ -213,9 +233,9 @@ def test_over_travel_recovery_tolerates_sensor_noise_at_the_stop() -> None:
 
     r = Rig()
     r.x.servo_active = True
-    r.x.fin_rad = math.radians(43.9)
+    r.x.fin_rad = math.radians(43.95)
     r.tick()
-    r.x.fin_rad = math.radians(44.5)
+    r.x.fin_rad = math.radians(44.05)
     assert r.tick() == ["over_travel"]
     r.x.servo_active = False
     r.x.fin_rad = math.radians(45.0)

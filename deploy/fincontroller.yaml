@@ -35,7 +35,7 @@ supervision:
   startup_grace_s: 1.0
   e2e_trip_consecutive: 3
   over_travel_deg: 44.0
-  mechanical_stop_deg: 45.0  # the fin's stop (rocker): over_travel_deg must be inside it
+  mechanical_stop_deg: 45.0  # the fin's stop (rocker, at most 45°): over_travel_deg must be inside it
   follow_up: {band_deg: 3.0, warning_s: 1.0, trip_s: 3.0}
   hpu:
     pressure_warning_mpa: 14.5      # relief valve at 14 MPa

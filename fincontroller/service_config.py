@@ -110,7 +110,7 @@ class SupervisionSection:
     out_of_range_consecutive: int = bounded(3, min=1, max=100)
     over_travel_deg: float = bounded(44.0, min=1.0, max=60.0)
     mechanical_stop_deg: float = bounded(
-        45.0, min=1.0, max=60.0, doc="the fin's mechanical stop (design: rocker at ±45°)"
+        45.0, min=1.0, max=45.0, doc="the fin's mechanical stop (design: rocker at ±45°)"
     )
     follow_up: FollowUpSection = field(default_factory=FollowUpSection)
     hpu: HpuLimits = field(default_factory=HpuLimits)
@@ -275,6 +275,7 @@ def validate(cfg: ServiceConfig) -> None:
                 f"modes.conventional_speed_limit[{i}].speed_kn: speeds must increase "
                 f"({pts[i].speed_kn:g} after {pts[i - 1].speed_kn:g})"
             )
+    _check_zero_speed_load(cfg)
     travel = cfg.supervision.over_travel_deg
     stop = cfg.supervision.mechanical_stop_deg
     if travel >= stop:  # the fin cannot pass its stop: the over_travel trip could never fire
@@ -296,6 +297,29 @@ def validate(cfg: ServiceConfig) -> None:
         raise ConfigError(f"controller.config: no such file: {cfg.controller.config}")
     if cfg.can.dbc is not None and not Path(cfg.can.dbc).is_file():
         raise ConfigError(f"can.dbc: no such file: {cfg.can.dbc}")
+
+
+def _check_zero_speed_load(cfg: ServiceConfig) -> None:
+    """ZERO_SPEED may not load the fin beyond what the speed-limit table rates.
+
+    ZERO_SPEED commands up to ``zero_speed_limit_deg`` at any speed up to
+    ``zero_speed_max_kn``; the fin's lift grows as v²·α (eq. 14). Its highest load,
+    limit·v_max², must not exceed the highest the conventional table allows at one of its
+    points, max(limit_i·v_i²): at 25 kn and 43° it would be 3.4 × the default table's.
+    """
+    m = cfg.modes
+    pts = m.conventional_speed_limit
+    rated = max(p.limit_deg * p.speed_kn**2 for p in pts)
+    load = m.zero_speed_limit_deg * m.zero_speed_max_kn**2
+    if load > rated:
+        top = max(pts, key=lambda p: p.limit_deg * p.speed_kn**2)
+        v_ok = math.sqrt(rated / m.zero_speed_limit_deg)
+        raise ConfigError(
+            f"modes.zero_speed_max_kn: {m.zero_speed_max_kn:g} kn at the zero-speed limit "
+            f"{m.zero_speed_limit_deg:g}° loads the fin (lift ∝ v²·α) beyond the highest "
+            f"rating of modes.conventional_speed_limit ({top.limit_deg:g}° at "
+            f"{top.speed_kn:g} kn); at most {v_ok:.1f} kn"
+        )
 
 
 def check_host(cfg: ServiceConfig) -> None:
@@ -400,6 +424,7 @@ def can_codec(cfg: ServiceConfig) -> Codec:
     except Exception as exc:  # cantools' parse errors, and the codec's own ValueErrors
         raise ConfigError(f"can.dbc: {cfg.can.dbc}: {exc}") from exc
     if cfg.can.dbc is None:
+        _check_ccu_timeout(cfg, codec)
         return codec
     ref = Codec()
     for name in (*LOOP_INPUTS, *CONTROLLER_OUTPUTS):
@@ -420,7 +445,20 @@ def can_codec(cfg: ServiceConfig) -> Codec:
                     f"can.dbc: {cfg.can.dbc}: {name}.{sig.name} is in {sig.unit!r}; "
                     f"the loop needs {ref_sig.unit!r}"
                 )
+    _check_ccu_timeout(cfg, codec)
     return codec
+
+
+def _check_ccu_timeout(cfg: ServiceConfig, codec: Codec) -> None:
+    """The CCU timeout spans at least 1.5 of its frame's DBC cycles, as the sensor timeouts
+    do (``supervision.sensor_timeout_cycles`` ≥ 1.5): at one cycle, one CCU frame a little
+    late would drop CONVENTIONAL to PARK."""
+    cycle = codec.cycle_time_s("CcuCommand")
+    if cfg.modes.ccu_timeout_s < 1.5 * cycle:
+        raise ConfigError(
+            f"modes.ccu_timeout_s: {cfg.modes.ccu_timeout_s:g} s must be at least 1.5 "
+            f"CcuCommand cycles of the DBC ({1.5 * cycle:g} s)"
+        )
 
 
 def bus_config(cfg: ServiceConfig) -> BusConfig:

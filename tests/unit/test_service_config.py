@@ -82,6 +82,20 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
             [],
             "modes.conventional_speed_limit[1].speed_kn: speeds must increase",
         ),
+        # ZERO_SPEED at 43° up to 25 kn: 3.4 × the lift the default table rates (7 200 °·kn²)
+        (
+            MINIMAL,
+            ["modes.zero_speed_max_kn=25"],
+            "modes.zero_speed_max_kn: 25 kn at the zero-speed limit 43° loads the fin (lift ∝ "
+            "v²·α) beyond the highest rating of modes.conventional_speed_limit (8° at 30 kn); "
+            "at most 12.9 kn",
+        ),
+        # the design's stop is at ±45°: a larger one would let over_travel sit beyond it
+        (
+            MINIMAL,
+            ["supervision.mechanical_stop_deg=60"],
+            "supervision.mechanical_stop_deg: 60.0 is outside the range [1, 45]",
+        ),
         (
             MINIMAL + "modes:\n  conventional_speed_limit:\n    - {speed_kn: 10, limit_deg: 50}\n",
             [],
@@ -93,6 +107,24 @@ def test_errors_name_the_key(tmp_path: Path, text: str, overrides: list[str], ne
     with pytest.raises(ConfigError) as err:
         load_service_config(write(tmp_path, text), overrides)
     assert needle in str(err.value)
+
+
+def test_zero_speed_up_to_the_tables_rated_load_is_accepted(tmp_path: Path) -> None:
+    cfg = load_service_config(write(tmp_path, MINIMAL), ["modes.zero_speed_max_kn=12.9"])
+    assert cfg.modes.zero_speed_max_kn == 12.9
+
+
+def test_a_ccu_timeout_of_one_dbc_cycle_is_refused(tmp_path: Path) -> None:
+    """At 10 ms (the CcuCommand cycle) one CCU frame 2 ms late dropped CONVENTIONAL to PARK."""
+    from fincontroller.service_config import can_codec
+
+    for value, ok in (("0.01", False), ("0.014", False), ("0.015", True)):
+        cfg = load_service_config(write(tmp_path, MINIMAL), [f"modes.ccu_timeout_s={value}"])
+        if ok:
+            can_codec(cfg)
+            continue
+        with pytest.raises(ConfigError, match=r"modes.ccu_timeout_s: .* at least 1.5 CcuCommand"):
+            can_codec(cfg)
 
 
 def test_controller_config_follows_loop_rates(tmp_path: Path) -> None:

@@ -32,7 +32,7 @@ class Notifier:
             except OSError as exc:
                 self.failures += 1
                 self.last_error = str(exc)
-        self.watchdog_usec = _watchdog_usec(env)
+        self.watchdog_usec = watchdog_usec(env)
 
     @property
     def enabled(self) -> bool:
@@ -77,7 +77,8 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
-def _watchdog_usec(env: Mapping[str, str]) -> int | None:
+def watchdog_usec(env: Mapping[str, str]) -> int | None:
+    """The service manager's watchdog timeout for this process [µs], or None if not asked."""
     raw = env.get("WATCHDOG_USEC")
     if not raw:
         return None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -96,6 +97,19 @@ def main(args: argparse.Namespace) -> int:
             return EXIT_CONFIG
         print(f"fincontroller: warning: {exc} (a start on this machine would refuse it)",
               file=sys.stderr)  # fmt: skip
+    # A service manager that asks for a watchdog (WATCHDOG_USEC) kills a daemon that never
+    # feeds it: with service.watchdog false that would be every WatchdogSec, by SIGABRT.
+    from fincontroller.runtime.sdnotify import watchdog_usec
+
+    if not cfg.service.watchdog and watchdog_usec(os.environ) is not None:
+        msg = (
+            "service.watchdog is false, but the service manager asks for a watchdog "
+            "(WATCHDOG_USEC is set: WatchdogSec= in the unit); it would kill the daemon"
+        )
+        if not args.check:
+            print(f"fincontroller: configuration error: {msg}", file=sys.stderr)
+            return EXIT_CONFIG
+        print(f"fincontroller: warning: {msg}", file=sys.stderr)
     if args.check:
         print(f"fincontroller: configuration {args.config} is valid")
         return 0

@@ -184,6 +184,39 @@ def test_a_socket_group_that_does_not_exist_refuses_the_start(tmp_path: Path) ->
         assert not (tmp_path / "ctl.sock").exists()
 
 
+def test_a_disabled_watchdog_under_a_manager_that_asks_for_one_refuses_the_start(
+    tmp_path: Path,
+) -> None:
+    """Before: the daemon started, never fed the manager's watchdog and was killed by
+    SIGABRT every WatchdogSec (no neutral-valve shutdown), then the unit stayed failed."""
+    cfg = write_config(tmp_path)
+    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
+    needle = "service.watchdog is false, but the service manager asks for a watchdog"
+    env = {**os.environ, "WATCHDOG_USEC": "2000000"}
+    for extra, rc, prefix in (([], 2, "configuration error"), (["--check"], 0, "warning")):
+        r = subprocess.run(
+            [*cmd, "--set", "service.watchdog=false", *extra],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+            env=env,
+            timeout=60,
+        )
+        assert r.returncode == rc, (extra, r.returncode, r.stdout, r.stderr)
+        assert f"fincontroller: {prefix}: {needle}" in r.stderr
+        assert not (tmp_path / "ctl.sock").exists()
+    # meant for another process (WATCHDOG_PID): not this daemon's concern
+    r = subprocess.run(
+        [*cmd, "--set", "service.watchdog=false", "--check"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env={**env, "WATCHDOG_PID": "1"},
+        timeout=60,
+    )
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_neutral_final_status_exit_0_within_1s(tmp_path: Path, signum: int) -> None:
     notify = NotifyListener(tmp_path)

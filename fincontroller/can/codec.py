@@ -540,7 +540,11 @@ class CounterMonitor:
     * ``delta > max_delta`` (too many lost, or out of order) is an error.
 
     After an error the monitor re-synchronises on the new value, so one discontinuity gives
-    one error, not an error storm. Call :meth:`reset` after a timeout of that message.
+    one error, not an error storm; but the frame after an error is not accepted yet, even
+    as a valid successor: it only confirms the new sequence (counted in :attr:`resyncs`),
+    and the one after it is accepted. So one discontinuity costs two frames, and a sender
+    replaying two stored frames (counters 7, 8, 7, 8, …) never gets a frame through (before,
+    every second one was accepted). Call :meth:`reset` after a timeout of that message.
     """
 
     def __init__(self, max_delta: int = 2) -> None:
@@ -551,6 +555,8 @@ class CounterMonitor:
         self.repeats: dict[str, int] = {}
         self.jumps: dict[str, int] = {}
         self.lost: dict[str, int] = {}
+        self.resyncs: dict[str, int] = {}
+        self._unsynced: set[str] = set()  # had an error; the next successor only confirms
 
     def check(self, name: str, counter: int) -> bool:
         """True if ``counter`` is an acceptable successor of the last one seen for ``name``."""
@@ -562,12 +568,18 @@ class CounterMonitor:
         delta = (counter - last) % COUNTER_MODULO
         if delta == 0:
             self.repeats[name] = self.repeats.get(name, 0) + 1
+            self._unsynced.add(name)
             return False
         if delta > self.max_delta:
             self.jumps[name] = self.jumps.get(name, 0) + 1
+            self._unsynced.add(name)
             return False
         if delta > 1:
             self.lost[name] = self.lost.get(name, 0) + delta - 1
+        if name in self._unsynced:  # the first successor after an error: confirms only
+            self._unsynced.discard(name)
+            self.resyncs[name] = self.resyncs.get(name, 0) + 1
+            return False
         return True
 
     def require(self, name: str, counter: int) -> None:
@@ -580,5 +592,7 @@ class CounterMonitor:
         """Forget the history of ``name`` (or of every message): next frame is accepted."""
         if name is None:
             self._last.clear()
+            self._unsynced.clear()
         else:
             self._last.pop(name, None)
+            self._unsynced.discard(name)

@@ -39,6 +39,8 @@ class Script:
     freeze_plant: bool = False
     corrupt_crc: dict[str, int] = field(default_factory=dict)  # name -> frames to corrupt
     repeat_counter: dict[str, int] = field(default_factory=dict)  # name -> frames to repeat
+    # name -> frames of a faulty sender replaying its last two frames' counters alternately
+    replay_pair: dict[str, int] = field(default_factory=dict)
     line_pressure_mpa: float = 8.0
     charge_pressure_mpa: float = 1.5
     oil_temperature_c: float = 40.0
@@ -89,6 +91,8 @@ class Rig:
         self.loop = ControlLoop(self.cfg, self.servo, self.bus, self.codec, self.clock)
         self.node = can.Bus(interface="virtual", channel=self.channel)
         self.node_codec = Codec()
+        self._replayed: dict[str, int] = {}  # Script.replay_pair: frames replayed so far
+        self._replay_base: dict[str, int] = {}
         self.script = Script()
         self.plant = KinematicPlant()
         self.valve: list[tuple[int, float]] = []  # (enable, current mA) per tick, in order
@@ -152,6 +156,15 @@ class Rig:
         if self.script.repeat_counter.get(name):
             self.script.repeat_counter[name] -= 1
             c._counters[name] = (c._counters[name] - 1) % 16  # resend the previous counter
+        if self.script.replay_pair.get(name):
+            self.script.replay_pair[name] -= 1
+            i = self._replayed.get(name, 0)
+            if i == 0:
+                self._replay_base[name] = (c._counters[name] - 2) % 16  # the last two sent
+            self._replayed[name] = i + 1
+            c._counters[name] = (self._replay_base[name] + i % 2) % 16
+        elif name in self._replayed:
+            del self._replayed[name]
         msg = c.encode(name, sig)
         if self.script.corrupt_crc.get(name):
             self.script.corrupt_crc[name] -= 1

@@ -349,15 +349,29 @@ def test_counter_monitor_repeat_jump_and_resync() -> None:
     mon = CounterMonitor(max_delta=2)
     assert mon.check("Fin", 14)  # first frame: always accepted
     assert not mon.check("Fin", 14)  # repeat
-    assert mon.check("Fin", 15)
+    assert not mon.check("Fin", 15)  # a successor, but it only confirms the new sequence
     assert mon.check("Fin", 1)  # delta 2 over the wrap: one frame lost, tolerated
     assert mon.lost == {"Fin": 1}
     assert not mon.check("Fin", 4)  # delta 3: too many lost
-    assert mon.check("Fin", 5)  # resynchronised on 4
+    assert not mon.check("Fin", 5)  # resynchronised on 4: confirms
+    assert mon.check("Fin", 6)
     assert mon.repeats == {"Fin": 1} and mon.jumps == {"Fin": 1}
+    assert mon.resyncs == {"Fin": 2}
     assert mon.check("Swash", 9)  # names are independent
+    assert not mon.check("Fin", 9)  # a jump; the reset forgets it …
     mon.reset("Fin")
-    assert mon.check("Fin", 5)  # after reset: first frame again
+    assert mon.check("Fin", 5)  # … after reset: first frame again
+    assert mon.check("Fin", 6)
+
+
+def test_counter_monitor_lets_no_frame_of_a_replayed_pair_through() -> None:
+    """Before: a sender replaying two stored frames (7, 8, 7, 8, …) got every second one
+    accepted (8 is a valid successor of 7), and never three bad frames in a row."""
+    mon = CounterMonitor()
+    assert mon.check("Fin", 6) and mon.check("Fin", 7) and mon.check("Fin", 8)
+    verdicts = [mon.check("Fin", 7 + i % 2) for i in range(1000)]
+    assert not any(verdicts)
+    assert mon.check("Fin", 9)  # the sender recovers: 8 confirmed the sequence, 9 follows it
 
 
 def test_counter_monitor_strict_and_require() -> None:

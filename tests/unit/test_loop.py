@@ -158,6 +158,14 @@ def test_e2e_failures(rig: Rig, frame: str, name: str, how: str) -> None:
     assert rig.mode is Mode.STANDBY
 
 
+@pytest.mark.parametrize(("frame", "name"), [("FinAngleSensor", "fin_sensor_e2e")])
+def test_a_sender_replaying_two_frames_trips_e2e(rig: Rig, frame: str, name: str) -> None:
+    active_rig(rig, 5.0)
+    rig.script.replay_pair[frame] = 1000
+    n = trip_and_check(rig, name, 20)
+    assert n <= 6  # three rejected frames in a row (before: every second one got through)
+
+
 def test_fin_out_of_range_implausible_rate(rig: Rig) -> None:
     active_rig(rig)
     values = iter([5.0, -5.0, 5.0, -5.0, 5.0])

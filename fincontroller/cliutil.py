@@ -23,6 +23,14 @@ def non_negative_int(text: str) -> int:
     return n
 
 
+def finite_float(text: str) -> float:
+    """A finite number (no nan, inf or overflow to inf)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
 def positive_seconds(text: str) -> float:
     """A finite, positive duration in seconds."""
     value = float(text)

@@ -15,7 +15,16 @@ import sys
 import time
 from typing import Any, TextIO
 
-from fincontroller.cliutil import non_negative_int, positive_seconds
+from fincontroller.cliutil import finite_float, non_negative_int, positive_seconds
+
+#: the modes an operator may request (INIT and FAULT are the system's own)
+OPERATOR_MODES = ("standby", "park", "conventional", "zero_speed", "local")
+
+
+def _mode_name(text: str) -> str:
+    """``zero-speed`` / ``ZERO_SPEED`` → ``zero_speed`` (then checked against the choices)."""
+    return text.strip().lower().replace("-", "_")
+
 
 DEFAULT_SOCKET = "/run/fincontroller/control.sock"
 EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE = 0, 1, 2
@@ -54,7 +63,7 @@ class Client:
             self.connect()
         assert self._sock is not None
         try:
-            self._sock.sendall((json.dumps(doc) + "\n").encode())
+            self._sock.sendall((json.dumps(doc, allow_nan=False) + "\n").encode())
             while b"\n" not in self._buf:
                 chunk = self._sock.recv(65536)
                 if not chunk:
@@ -91,12 +100,17 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true", help="the full status document as JSON")
     m = sub.add_parser("mode", help="request a mode")
     m.add_argument(
-        "mode", help="standby | park | conventional | zero_speed | local (see docs/operator.md)"
+        "mode",
+        type=_mode_name,
+        choices=OPERATOR_MODES,
+        help="standby | park | conventional | zero_speed | local (see docs/operator.md)",
     )
     a = sub.add_parser("authority", help="take (local) or hand back (remote) control")
     a.add_argument("authority", choices=("local", "remote"))
     sp = sub.add_parser("setpoint", help="fin angle setpoint in degrees (LOCAL mode)")
-    sp.add_argument("deg", type=float)
+    sp.add_argument(
+        "deg", type=finite_float, help="degrees, e.g. 10 or -12.5 (an exponent needs --: -- -1e1)"
+    )
     f = sub.add_parser("faults", help="every fault: level, count, first/last seen, latched")
     f.add_argument("--json", action="store_true")
     sub.add_parser("reset", help="reset a latched FAULT (only once its cause is gone)")

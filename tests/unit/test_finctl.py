@@ -61,8 +61,11 @@ def test_local_operation_sequence(live: LiveRig) -> None:
     code, _, err = run(live.path, "setpoint", "60")
     assert code == 1 and "limit" in err
     assert run(live.path, "mode", "park")[0] == 0
-    code, _, err = run(live.path, "mode", "hover")
-    assert code == 1 and "unknown mode" in err
+    with pytest.raises(SystemExit) as exc:  # bad usage: refused by finctl itself (exit 2)
+        run(live.path, "mode", "hover")
+    assert exc.value.code == 2
+    s = json.loads(run(live.path, "status", "--json")[1])
+    assert s["mode"] == "PARK"  # nothing changed
 
 
 def test_faults_and_reset(live: LiveRig) -> None:
@@ -85,12 +88,20 @@ def test_watch_refreshes(live: LiveRig) -> None:
         (["watch", "--count", "-1"], "--count: must be 0 or more"),
         (["watch", "--interval", "0"], "--interval: must be a positive number"),
         (["watch", "--interval", "nan"], "--interval: must be a positive number"),
+        # before: sent to the daemon, refused there with exit 1 (or sent as NaN, not JSON)
+        (["mode", "bogus"], "argument mode: invalid choice: 'bogus'"),
+        (["mode", "fault"], "argument mode: invalid choice: 'fault'"),
+        (["mode", "init"], "argument mode: invalid choice: 'init'"),
+        (["setpoint", "nan"], "argument deg: must be a finite number, got nan"),
+        (["setpoint", "inf"], "argument deg: must be a finite number, got inf"),
+        (["setpoint", "1e309"], "argument deg: must be a finite number, got 1e309"),
+        (["setpoint", "ten"], "argument deg: invalid finite_float value: 'ten'"),
     ],
 )
 def test_watch_refuses_bad_arguments_before_connecting(
     tmp_path: Path, args: list[str], needle: str, capsys
 ) -> None:
-    """Before: --count -1 never stopped. Refused by the parser: nothing is sent."""
+    """Before: --count -1 never stopped. Refused by the parser (exit 2): nothing is sent."""
     with pytest.raises(SystemExit) as exc:
         finctl.main(["--socket", str(tmp_path / "none.sock"), *args])
     assert exc.value.code == 2

@@ -564,6 +564,7 @@ class ControlLoop:
                 self.log.put("servo_error", {"error": f"{type(exc).__name__}: {exc}"})
         else:
             cmd = 0.0
+            self.limit_rad = 0.0  # no command in this mode (status showed the last mode's)
             self._servo_running = False
         self.command_rad = cmd
 
@@ -841,6 +842,8 @@ class ControlLoop:
                     )
                 if d.accepted:
                     self.setpoint_rad = value
+                else:
+                    modes.refused += 1  # refused_requests: every refused request
             elif req.kind == "reset":
                 d = self._reset(Source.OPERATOR)
             else:

@@ -835,13 +835,17 @@ def test_ccu_ignored_under_local_authority_and_ccu_reset() -> None:
 
 def test_local_setpoint_tracking_and_refusals(rig: Rig) -> None:
     rig.to_standby()
+    refused = rig.status()["refused_requests"]
     r = rig.request("setpoint", 5 * DEG)
     assert not r.accepted and "LOCAL mode" in r.reason
     r = rig.request("mode", Mode.LOCAL)
     assert not r.accepted and "REMOTE" in r.reason
     active_rig(rig, 15.0)
+    assert rig.status()["limit_deg"] == pytest.approx(43.0)
     r = rig.request("setpoint", 50 * DEG)
     assert not r.accepted and "limit" in r.reason
+    # every refusal counts (before: the two setpoint refusals did not)
+    assert rig.status()["refused_requests"] == refused + 3
     rig.tick(2000)
     s = rig.status()
     assert s["fin_angle_deg"] == pytest.approx(15.0, abs=0.5)
@@ -851,6 +855,9 @@ def test_local_setpoint_tracking_and_refusals(rig: Rig) -> None:
     assert rig.status()["fin_angle_deg"] == pytest.approx(0.0, abs=0.5)
     rig.flush()
     assert rig.valve[-1][0] == 1  # PARK drives the valve
+    assert rig.request("mode", Mode.STANDBY).accepted
+    rig.tick()
+    assert rig.status()["limit_deg"] == 0.0  # no command in STANDBY (before: PARK's 43°)
 
 
 def test_bumpless_entry_to_local_starts_at_the_fin(rig: Rig) -> None:

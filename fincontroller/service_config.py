@@ -425,6 +425,7 @@ def can_codec(cfg: ServiceConfig) -> Codec:
         raise ConfigError(f"can.dbc: {cfg.can.dbc}: {exc}") from exc
     if cfg.can.dbc is None:
         _check_ccu_timeout(cfg, codec)
+        _check_hpu_levels(cfg, codec)
         return codec
     ref = Codec()
     for name in (*LOOP_INPUTS, *CONTROLLER_OUTPUTS):
@@ -446,6 +447,7 @@ def can_codec(cfg: ServiceConfig) -> Codec:
                     f"the loop needs {ref_sig.unit!r}"
                 )
     _check_ccu_timeout(cfg, codec)
+    _check_hpu_levels(cfg, codec)
     return codec
 
 
@@ -459,6 +461,34 @@ def _check_ccu_timeout(cfg: ServiceConfig, codec: Codec) -> None:
             f"modes.ccu_timeout_s: {cfg.modes.ccu_timeout_s:g} s must be at least 1.5 "
             f"CcuCommand cycles of the DBC ({1.5 * cycle:g} s)"
         )
+
+
+def _check_hpu_levels(cfg: ServiceConfig, codec: Codec) -> None:
+    """Every HPU warning and trip level can be reached by the signal the DBC defines: a
+    high level below the signal's maximum, a low level above its minimum (a trip is
+    ``value > level`` or ``value < level``). At the range's end it could never fire, and the
+    fault would be switched off without a word (e.g. ``charge_trip_mpa: 0``)."""
+    h = cfg.supervision.hpu
+    signals = {s.name: s for s in codec.layouts["HpuStatus"].signals}
+    for key, signal, value, high in (
+        ("pressure_warning_mpa", "LinePressureA", h.pressure_warning_mpa, True),
+        ("pressure_trip_mpa", "LinePressureA", h.pressure_trip_mpa, True),
+        ("charge_warning_mpa", "ChargePressure", h.charge_warning_mpa, False),
+        ("charge_trip_mpa", "ChargePressure", h.charge_trip_mpa, False),
+        ("oil_temperature_warning_c", "OilTemperature", h.oil_temperature_warning_c, True),
+        ("oil_temperature_trip_c", "OilTemperature", h.oil_temperature_trip_c, True),
+        ("oil_level_warning_pct", "OilLevel", h.oil_level_warning_pct, False),
+        ("oil_level_trip_pct", "OilLevel", h.oil_level_trip_pct, False),
+    ):
+        sig = signals[signal]
+        end = sig.maximum if high else sig.minimum
+        if (value >= end) if high else (value <= end):
+            raise ConfigError(
+                f"supervision.hpu.{key}: {value:g} can never be reached: HpuStatus.{signal} "
+                f"{'ends' if high else 'starts'} at {end:g} (DBC); a "
+                f"{'high' if high else 'low'} level must be "
+                f"{'below' if high else 'above'} it"
+            )
 
 
 def bus_config(cfg: ServiceConfig) -> BusConfig:

@@ -127,6 +127,28 @@ def test_a_ccu_timeout_of_one_dbc_cycle_is_refused(tmp_path: Path) -> None:
             can_codec(cfg)
 
 
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        # (the warning levels moved too where the trip must stay on their side)
+        (["charge_trip_mpa=0", "charge_warning_mpa=1"], "hpu.charge_trip_mpa: 0 can never"),
+        (["oil_level_trip_pct=0", "oil_level_warning_pct=1"], "hpu.oil_level_trip_pct: 0 can"),
+        (["oil_temperature_trip_c=150"], "hpu.oil_temperature_trip_c: 150 can never be reached"),
+        (["pressure_trip_mpa=40"], "hpu.pressure_trip_mpa: 40 can never be reached"),
+    ],
+)
+def test_an_hpu_level_at_the_end_of_its_dbc_range_is_refused(
+    tmp_path: Path, overrides: list[str], needle: str
+) -> None:
+    """Before: accepted, and the trip could never fire (e.g. charge pressure below 0 MPa)."""
+    from fincontroller.service_config import can_codec
+
+    keys = [f"supervision.hpu.{o}" for o in overrides]
+    cfg = load_service_config(write(tmp_path, MINIMAL), keys)
+    with pytest.raises(ConfigError, match=needle):
+        can_codec(cfg)
+
+
 def test_controller_config_follows_loop_rates(tmp_path: Path) -> None:
     cfg = load_service_config(
         write(tmp_path, MINIMAL), ["loop.rate_hz=2000", "loop.fin_rate_hz=100"]

@@ -325,6 +325,7 @@ class ControlLoop:
         self._local_limit = cfg.modes.local_limit_deg * DEG
         # newest samples (SI)
         self.fin_rad = 0.0
+        self._fin_for_law = math.nan  # the last plausible fin sample (what the law is given)
         self.swash_rad = 0.0
         self.ccu_command_rad = 0.0
         self.ship_speed_kn = 0.0
@@ -535,6 +536,14 @@ class ControlLoop:
         # command for the mode
         servo = self.servo
         fin, swash = self.fin_rad, self.swash_rad
+        fin_fresh = x.fin_new
+        # An implausible fin sample (beyond the sensor's range, or faster than the fin can
+        # move: supervision's fin_out_of_range, 3 in a row trip) is not fed to the law: it
+        # gets the last plausible one, held, as on a tick without a frame.
+        if self.sup.judge_fin_sample(x):
+            self._fin_for_law = fin
+        elif math.isfinite(self._fin_for_law):
+            fin, fin_fresh = self._fin_for_law, False
         active = mode in ACTIVE_MODES
         valve = 0.0
         if active:
@@ -546,7 +555,7 @@ class ControlLoop:
             try:
                 if servo.fin_step_due:
                     t0 = self.clock.monotonic_ns()
-                    valve = servo.tick(cmd, fin, swash, x.fin_new)
+                    valve = servo.tick(cmd, fin, swash, fin_fresh)
                     t1 = self.clock.monotonic_ns()
                     self.fin_step.add(t1 - t0)
                     if t1 > deadline + self.fin_period_ns:
@@ -557,7 +566,7 @@ class ControlLoop:
                 else:
                     # a law's observer (ObservingLaw) takes only news: a tick without a new
                     # fin sample is predicted, not corrected on the held value
-                    valve = servo.tick(cmd, fin, swash, x.fin_new)
+                    valve = servo.tick(cmd, fin, swash, fin_fresh)
             except Exception as exc:  # a raising law is a non-finite output: trip, neutral
                 valve = math.nan
                 self.servo_errors += 1

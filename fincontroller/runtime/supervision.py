@@ -198,6 +198,8 @@ class Supervisor:
         self._travel_min = math.inf  # innermost |fin| of a recovery from beyond the limit
         self._prev_fin_ns = -1
         self._range_in_row = 0
+        self._fin_bad = False  # verdict of judge_fin_sample for the tick it was made
+        self._fin_judged_ns = -1
         self._follow_since = -1
         self._bus_bad_since = -1
         self._fallbacks_seen = 0
@@ -297,6 +299,31 @@ class Supervisor:
         else:
             self._set(f, Level.NONE, now)
 
+    def judge_fin_sample(self, x: Inputs) -> bool:
+        """Whether this tick's new fin sample is plausible: within ±``fin_range`` and no
+        faster than ``fin_rate_limit`` from the last sample (judged over the sensor cycles
+        it spans). Once per tick, before :meth:`update` uses the verdict; the loop calls it
+        before the servo, so that an implausible sample is not fed to the control law."""
+        lim = self.limits
+        now = x.now_ns
+        fin = x.fin_rad
+        self._fin_judged_ns = now
+        if not (x.fin_new and math.isfinite(fin)):
+            self._fin_bad = False  # no sample, or a non-finite one (the non_finite fault's)
+            return True
+        bad = abs(fin) > lim.fin_range_rad
+        if self._prev_fin_ns >= 0 and math.isfinite(self._prev_fin):
+            dt = (now - self._prev_fin_ns) * 1e-9
+            dt_sensor = max(x.fin_samples, 1) * lim.fin_sample_period_s
+            if dt < dt_sensor:
+                dt = dt_sensor
+            if abs(fin - self._prev_fin) > lim.fin_rate_limit_rad_s * dt:
+                bad = True
+        self._prev_fin = fin
+        self._prev_fin_ns = now
+        self._fin_bad = bad
+        return not bad
+
     def update(self, x: Inputs) -> FaultState | None:
         """Evaluate all faults; returns the first fault that newly tripped, else None."""
         self.new_trip = None
@@ -314,16 +341,9 @@ class Supervisor:
 
         fin = x.fin_rad
         if x.fin_new and math.isfinite(fin):
-            bad = abs(fin) > lim.fin_range_rad
-            if self._prev_fin_ns >= 0 and math.isfinite(self._prev_fin):
-                dt = (now - self._prev_fin_ns) * 1e-9
-                dt_sensor = max(x.fin_samples, 1) * lim.fin_sample_period_s
-                if dt < dt_sensor:
-                    dt = dt_sensor
-                if abs(fin - self._prev_fin) > lim.fin_rate_limit_rad_s * dt:
-                    bad = True
-            self._prev_fin = fin
-            self._prev_fin_ns = now
+            if self._fin_judged_ns != now:  # the loop judges it before the servo runs
+                self.judge_fin_sample(x)
+            bad = self._fin_bad
             self._range_in_row = self._range_in_row + 1 if bad else 0
             if self._range_in_row >= lim.out_of_range_consecutive:
                 set_(self._range, Level.TRIP, now)

@@ -548,34 +548,35 @@ def stub_rig(law_cls: type[StubLaw] = StubLaw) -> tuple[Rig, StubLaw]:
     return r, law
 
 
+class ObservingStub(StubLaw):
+    """An observing law (as the MPC's ESO at the base tick) that records what it is given."""
+
+    observer_substeps = 5
+
+    def __init__(self, ts_s: float) -> None:
+        super().__init__(ts_s)
+        self.seen: list[tuple[str, float, bool]] = []
+
+    def step(
+        self,
+        command_rad: float,
+        fin_angle_rad: float,
+        swash_angle_rad: float,
+        fin_fresh: bool = True,
+    ) -> float:
+        self.seen.append(("step", fin_angle_rad, fin_fresh))
+        return super().step(command_rad, fin_angle_rad, swash_angle_rad)
+
+    def observe(self, fin_angle_rad: float, swash_angle_rad: float, fin_fresh: bool = True) -> None:
+        assert math.isfinite(swash_angle_rad)
+        self.seen.append(("observe", fin_angle_rad, fin_fresh))
+
+
 def test_an_observer_is_told_which_fin_samples_are_held() -> None:
     """An observing law (the MPC's ESO at the base tick) is told on every tick, the fin steps
     included, whether a new fin frame arrived (``fin_fresh``): a tick without one gets the
     held value flagged, so that its sub-step is predicted, not corrected on it. The
     swashplate sample is passed on every tick."""
-
-    class ObservingStub(StubLaw):
-        observer_substeps = 5
-
-        def __init__(self, ts_s: float) -> None:
-            super().__init__(ts_s)
-            self.seen: list[tuple[str, float, bool]] = []
-
-        def step(
-            self,
-            command_rad: float,
-            fin_angle_rad: float,
-            swash_angle_rad: float,
-            fin_fresh: bool = True,
-        ) -> float:
-            self.seen.append(("step", fin_angle_rad, fin_fresh))
-            return super().step(command_rad, fin_angle_rad, swash_angle_rad)
-
-        def observe(
-            self, fin_angle_rad: float, swash_angle_rad: float, fin_fresh: bool = True
-        ) -> None:
-            assert math.isfinite(swash_angle_rad)
-            self.seen.append(("observe", fin_angle_rad, fin_fresh))
 
     r, law = stub_rig(ObservingStub)
     assert isinstance(law, ObservingStub)
@@ -602,6 +603,31 @@ def test_an_observer_is_told_which_fin_samples_are_held() -> None:
     assert (k4, n4) == ("step", False) and f4 == seen[i - 1][1]  # held on the fin step too
     assert (k5, n5) == ("observe", True)
     assert r.mode is Mode.LOCAL and r.status()["faults"] == []  # missing frames are no fault
+    r.close()
+
+
+def test_an_implausible_fin_sample_is_held_from_the_law() -> None:
+    """Before: a CRC-valid spike (here 30° from a fin at 0°) went into the MPC's observer
+    and moved the fin by 0.12° (swashplate 4.9°). Now the law gets the last plausible
+    sample, flagged as held, as on a tick without a frame; the spike is counted."""
+    r, law = stub_rig(ObservingStub)
+    active_rig(r)
+    seen = law.seen
+    i = len(seen)
+    r.script.fin_override_deg = 30.0
+    r.tick()
+    r.script.fin_override_deg = None
+    r.tick(3)  # the jump back is implausible too; the next sample is fine again
+    (_, f1, n1), (_, f2, n2), (_, f3, n3), (_, _, n4) = seen[i : i + 4]
+    assert (n1, n2, n3, n4) == (False, False, True, True)
+    assert f1 == f2 == seen[i - 1][1] and abs(f1) < 0.01 and abs(f3) < 0.01
+    assert r.status()["fault_counts"]["fin_out_of_range"] == 1 and r.mode is Mode.LOCAL
+    # a lasting shift (a sensor re-zeroed by 1°): one sample held, then followed
+    i = len(seen)
+    r.script.fin_override_deg = 1.0
+    r.tick(3)
+    assert [n for _, _, n in seen[i : i + 3]] == [False, True, True]
+    assert seen[i + 2][1] == pytest.approx(DEG)
     r.close()
 
 

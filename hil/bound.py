@@ -1,11 +1,19 @@
-"""Time-optimal settling bound: the fastest any controller could settle a step on this plant.
+"""Time-optimal settling bound: the fastest arrival *at rest* at the ±2 % band's near edge.
+
+It is the reference that design.md §4 defines and the issue's `step-m43-43` target scales
+(``settling_time_s`` ≤ 1.10 × this). It is not a strict lower bound on the ±2 % settling
+time: a response may cross the near edge still moving and come to rest inside the band
+(step 3 below assumes it arrives there at rest). A bang-coast-bang profile under the same
+flow and slew limits that stops exactly at the target enters the band and stays 18–20 ms
+earlier: 0.5985 s on 0→40° and 1.2444 s on −43→43° against 0.617 s and 1.264 s (a one-off
+calculation in the tenth session's plant review, not a project command).
 
 Method (from the plant parameters alone):
 
 1. The fin moves no faster than the pump can displace oil: the piston speed is
    ẏ = Q/A_e with Q = Q_max·s(t), s = α_s/α_s,max ∈ [−1, 1] (eq. 9), and the fin angle
    follows the rocker geometry y = R·sin α. Leakage, compressibility, inertia and load can
-   only slow it down, so they are left out — the bound stays a lower bound.
+   only slow it down, so they are left out.
 2. The swashplate cannot jump: s(t) slews at most at 1/T_r, where T_r is the no-load time of
    a stroke from zero to full swash at the servo valve's rated flow (half of a full
    −max → +max stroke).

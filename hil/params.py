@@ -162,3 +162,33 @@ def _check_consistency(p: PlantParams) -> None:
         )
     if p.circuit.charge_pressure_pa >= p.circuit.relief_pressure_pa:
         raise ConfigError("circuit.charge_pressure_pa: must be below the relief pressure")
+    _check_swashplate_step(p)
+
+
+#: explicit Euler's stability limit on a decay mode (and symplectic Euler's on an
+#: oscillator) is step × rate = 2; refused well before it (it oscillates from 1 on)
+STEP_RATE_LIMIT = 1.5
+
+
+def _check_swashplate_step(p: PlantParams) -> None:
+    """Refuse a swashplate stage the explicit integration cannot follow at ``step_s``.
+
+    The control pressure of eq. 2 decays at 4β(K_sc + C_stc)/V_st, and the piston mass on the
+    oil column (eq. 2–3) rings at √(4β·A_s²/(V_st·m_s)); with step × rate beyond about 2 the
+    update diverges, is clamped at the control pressure and flips sign every step, so the
+    swashplate stops moving without a word (K_sc = 1e-9, inside its range, froze the fin).
+    """
+    s, dt, beta = p.swashplate, p.integration.step_s, p.fluid.bulk_modulus_pa
+    k_st = 4.0 * beta / s.total_volume_m3
+    decay = k_st * (s.valve_pressure_coefficient + s.leakage)
+    ringing = math.sqrt(k_st * s.piston_area_m2**2 / s.mass_kg)
+    for what, rate in (
+        ("the control-pressure decay 4β(K_sc + C_stc)/V_st", decay),
+        ("the piston's oil-column frequency √(4β·A_s²/(V_st·m_s))", ringing),
+    ):
+        if dt * rate > STEP_RATE_LIMIT:
+            raise ConfigError(
+                f"swashplate: {what} is {rate:.4g} 1/s, too fast for integration.step_s "
+                f"{dt:g} s (step × rate {dt * rate:.3g} > {STEP_RATE_LIMIT}); use a step of at "
+                f"most {STEP_RATE_LIMIT / rate:.3g} s, or other swashplate/fluid parameters"
+            )

@@ -75,7 +75,7 @@ swashplate:
   control_pressure_pa: {value: 7.0e6, unit: Pa, min: 1.0e6, max: 2.0e7, source: "Table 1: work pressure of swashplate system 7 MPa"}
 
 sensors:
-  fin_resolution_deg: {value: 0.01, unit: deg, min: 0.0, max: 1.0, source: "assumed: 15-bit absolute encoder over 360 deg"}
+  fin_resolution_deg: {value: 0.01, unit: deg, min: 0.0, max: 1.0, source: "assumed: 0.01 deg steps (a 15-bit absolute encoder over 360 deg resolves 0.011 deg; 16 bits 0.0055)"}
   fin_noise_deg: {value: 0.0, unit: deg, min: 0.0, max: 1.0, source: "set per run (--noise-deg)"}
   fin_delay_s: {value: 0.001, unit: s, min: 0.0, max: 0.05, source: "assumed: one sample of sensor + bus latency"}
   swash_resolution_deg: {value: 0.02, unit: deg, min: 0.0, max: 1.0, source: "assumed: swashplate potentiometer + 12-bit ADC"}

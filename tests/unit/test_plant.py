@@ -193,3 +193,31 @@ def test_disabled_valve_driver_swivels_the_pump_to_zero():
     for _ in range(round(tau / 0.001)):
         plant.advance(0.0, 0.001, enabled=False)
     assert math.degrees(plant.swash_angle_rad) == pytest.approx(10 * math.exp(-1), rel=0.05)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        (["swashplate.valve_pressure_coefficient=1e-9"], "the control-pressure decay"),
+        (
+            [
+                "swashplate.total_volume_m3=1e-5",
+                "fluid.bulk_modulus_pa=1e9",
+                "swashplate.mass_kg=0.5",
+            ],
+            "oil-column frequency",  # (its decay, 1.44 per step, is still inside the limit)
+        ),
+        (["swashplate.total_volume_m3=1e-5", "swashplate.mass_kg=0.1"], "oil-column frequency"),
+    ],
+)
+def test_a_swashplate_stage_too_stiff_for_the_step_is_refused(
+    overrides: list[str], needle: str
+) -> None:
+    """Before: accepted; the explicit update of the control pressure diverged, was clamped
+    at ±7 MPa flipping sign every step and the swashplate froze (K_sc 1e-9: fin peak 0.016°)."""
+    from fincontroller.settings import ConfigError
+    from hil.params import load_plant_params
+
+    with pytest.raises(ConfigError, match=needle):
+        load_plant_params(overrides)
+    load_plant_params(["swashplate.valve_pressure_coefficient=1e-10"])  # still fine

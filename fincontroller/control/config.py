@@ -75,6 +75,12 @@ class TdConfig:
     rate_fraction: float = bounded(0.95, min=0.05, max=1.5, doc="of the no-load pump rate")
     kinematic_rate_limit: bool = True
     command_feedforward: bool = True
+    command_frame_max_s: float = bounded(
+        0.02,
+        min=0.0,
+        max=1.0,
+        doc="longest command frame period treated as a moving command (CCU: 10 ms)",
+    )
     approach_hold_back_deg: float = bounded(
         0.0, min=0.0, max=5.0, doc="final approach towards 0°: hold-back (0 = off)"
     )

@@ -52,6 +52,7 @@ mpc:
     rate_fraction: 0.95             # planned-rate clamp, fraction of the no-load pump rate
     kinematic_rate_limit: true      # clamp grows as 1/cos α* (rocker kinematics)
     command_feedforward: true       # track a moving command (rate from its differences)
+    command_frame_max_s: 0.02       # ... also one that arrives in frames this far apart (CCU: 10 ms)
     approach_hold_back_deg: 0.5     # a jump towards 0° (not across it): plan stops this short, 0 = off
     approach_rate_deg_s: 3.0        # ... then creeps onto the target (above the Stribeck rate)
     approach_start_deg: 0.5         # ... starting once the plan is this near the held-back point

@@ -66,6 +66,7 @@ class EsoMpcLaw:
         ts_s: float,
         fin_limit_rad: float,
         command_feedforward: bool = True,
+        command_frame_max_s: float = 0.02,
         eso_input_measured: bool = False,
         kinematic_compensation: bool = True,
         observer_substeps: int = 1,
@@ -139,6 +140,14 @@ class EsoMpcLaw:
         self._preview_cmd = math.nan
         self._xr_valid = False
         self.command_feedforward = command_feedforward
+        # A command that arrives in frames (the CCU's every 10 ms) changes only every few fin
+        # steps: its rate is the change over the steps since the last one, held (and the
+        # command extrapolated) until the next change is due. Changes further apart than
+        # this are not a stream: a jump, no feed-forward.
+        self._frame_max_steps = max(1, round(command_frame_max_s / ts_s))
+        self._cmd_steps = 0  # fin steps since the command last changed
+        self._cmd_interval = 0  # fin steps between its last two changes (0: none yet)
+        self._cmd_rate = 0.0  # rate of the last change, held between frames
         self.approach = approach
         self.kinematic = kinematic_compensation
         self._cos_floor = math.cos(min(fin_limit_rad, math.radians(60.0)))
@@ -147,6 +156,30 @@ class EsoMpcLaw:
         self.eso_input_measured = eso_input_measured
         self._estimator_resets = 0
         self._u_in = 0.0  # the ESO's last input (rate-equivalent), for predict-only sub-steps
+
+    def _command_stream(self, cmd: float) -> tuple[float, float]:
+        """The planner's command and its rate (feed-forward) for a command ``cmd`` that may
+        arrive in frames: ``(cmd, rate)`` on a step where it changed, the rate being the
+        change over the fin steps since the previous change; on the steps until the next
+        change is due, the command extrapolated at that rate. A change faster than the pump
+        can follow, or after a pause longer than ``command_frame_max_s``, is a set-point
+        jump: rate 0, held. A command that changes every step gets its one-step difference,
+        as before frames were considered."""
+        ts = self.ts_s
+        if cmd != self._plan_cmd_prev:  # a new command value (also the first step: NaN)
+            steps = self._cmd_steps + 1
+            rate = (cmd - self._plan_cmd_prev) / (steps * ts)
+            if steps > self._frame_max_steps or not abs(rate) <= self.td.rate_limit_at(cmd):
+                rate = 0.0  # a set-point jump (or the first value): hold it
+            self._plan_cmd_prev = cmd
+            self._cmd_steps = 0
+            self._cmd_interval = steps
+            self._cmd_rate = rate
+            return cmd, rate
+        self._cmd_steps += 1
+        if self._cmd_rate != 0.0 and self._cmd_steps < self._cmd_interval:
+            return cmd + self._cmd_rate * (self._cmd_steps * ts), self._cmd_rate
+        return cmd, 0.0
 
     def _swash_ref(self, j: int) -> float:
         """α_s*(j) = (ȧ*(j) + a3·a*(j) + a2·ω*(j))/K_fb from the preview (lagged model)."""
@@ -169,6 +202,8 @@ class EsoMpcLaw:
         self.td.reset(x1, 0.0)
         self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
+        self._cmd_steps = self._cmd_interval = 0
+        self._cmd_rate = 0.0
         if self.approach is not None:
             self.approach.reset()
         self._xr_valid = False
@@ -319,10 +354,11 @@ class EsoMpcLaw:
         # still counts as one (``was_active``): its command-difference rate is not used, so a
         # moving command gets its feed-forward from the next step on.
         if stop != stop and self.command_feedforward:
-            rate = (cmd - self._plan_cmd_prev) / self.ts_s
-            if not abs(rate) <= self.td.rate_limit_at(cmd):  # also the first step (NaN)
-                rate = 0.0  # faster than the pump can follow: a set-point jump, hold it
-        self._plan_cmd_prev = cmd
+            cmd, rate = self._command_stream(cmd)
+        else:
+            self._plan_cmd_prev = cmd
+            self._cmd_steps = 0  # a stream after this starts afresh (one-step difference)
+            self._cmd_rate = 0.0
         shifted = rate == 0.0 and cmd == self._preview_cmd
         if shifted:
             # Held command and the planner advanced along the last preview: the new preview is
@@ -534,6 +570,7 @@ def build_eso_mpc(cfg: ControllerConfig, *, backend: str | None = None) -> EsoMp
         ts_s=ts,
         fin_limit_rad=cfg.fin_limit_rad,
         command_feedforward=mc.td.command_feedforward,
+        command_frame_max_s=mc.td.command_frame_max_s,
         eso_input_measured=e.input == "measured",
         kinematic_compensation=cfg.model.kinematic_compensation,
         observer_substeps=substeps,

@@ -342,7 +342,15 @@ class MpcSolver:
         mpc = self.mpc
         mpc.unconstrained(self.eta_unc)
         self.iterations = 0
-        if mpc.violation(self.eta_unc) <= self.feas_tol:
+        violation = mpc.violation(self.eta_unc)
+        if not math.isfinite(violation):  # a non-finite gradient: never hand it to the solver
+            self.eta[:] = self.eta_unc  # non-finite: the law applies no move (its own check)
+            self.skipped = False
+            self.fallbacks += 1
+            self.failures_in_row += 1
+            self.last_fallback = True
+            return False
+        if violation <= self.feas_tol:
             self.eta[:] = self.eta_unc
             self.skipped = True
             self.last_fallback = False

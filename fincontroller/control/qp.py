@@ -28,7 +28,7 @@ benchmark; quadprog is not a runtime dependency.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -58,7 +58,12 @@ class QpBackend(Protocol):
 
 
 class ProxQpBackend:
-    """``proxsuite.proxqp.dense.QP`` (box mode), warm-started and hardened (design notes §7)."""
+    """``proxsuite.proxqp.dense.QP`` (box mode), warm-started and hardened (design notes §7).
+
+    A result that is not finite (e.g. after a gradient of ~1e300 from an absurd estimate)
+    would warm-start, and corrupt, every later solve; the QP is then built afresh from H and
+    C (an allocation, on this failure path only) and solves the current problem cold.
+    """
 
     name = "proxqp"
 
@@ -71,13 +76,21 @@ class ProxQpBackend:
         hi: np.ndarray,
         settings: QpSettings,
     ) -> None:
+        self._h, self._c, self._settings = h.copy(), c.copy(), settings
+        self._n = h.shape[0]
+        self._mu_in = settings.mu_in
+        self.x = np.zeros(self._n)
+        self.iterations = 0
+        self.rebuilds = 0  # QPs built afresh after a non-finite result
+        self._qp = self._build(g, lo, hi)
+
+    def _build(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
+        """A new QP on (H, C) with gradient ``g`` and bounds, solved once (cold)."""
         from proxsuite import proxqp
 
-        n = h.shape[0]
-        m = c.shape[0]
-        self._n = n
+        settings, n = self._settings, self._n
         self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
-        qp = proxqp.dense.QP(n, 0, m, True)  # box_constraints: simple bounds on x
+        qp = proxqp.dense.QP(n, 0, self._c.shape[0], True)  # box_constraints: bounds on x
         s = qp.settings
         s.eps_abs = settings.eps_abs
         s.eps_rel = 0.0
@@ -92,12 +105,9 @@ class ProxQpBackend:
         s.compute_timings = False
         s.verbose = False
         s.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        qp.init(h, g, None, None, c, lo[n:], hi[n:], lo[:n], hi[:n])
+        qp.init(self._h, g, None, None, self._c, lo[n:], hi[n:], lo[:n], hi[:n])
         qp.solve()  # before any update(): update-before-solve segfaults in warm-start mode
-        self._qp = qp
-        self._mu_in = settings.mu_in
-        self.x = np.zeros(n)
-        self.iterations = 0
+        return qp
 
     def solve(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
         qp = self._qp
@@ -107,6 +117,15 @@ class ProxQpBackend:
         res = qp.results
         self.iterations = int(res.info.iter)
         self.x[:] = res.x
+        if not np.isfinite(self.x).all():
+            self.rebuilds += 1
+            self._qp = qp = self._build(g, lo, hi)  # this problem again, from scratch
+            res = qp.results
+            self.iterations += int(res.info.iter)
+            self.x[:] = res.x
+            if not np.isfinite(self.x).all():  # the problem itself is bad: cold next time
+                self._qp = self._build(np.zeros(n), np.full(lo.shape, -1.0), np.ones(hi.shape))
+                return False
         return res.info.status == self._solved
 
 

@@ -335,3 +335,40 @@ def test_final_approach_settings_that_cannot_work_are_refused():
     bad = load_controller_config(overrides=["mpc.td.approach_rate_deg_s=100"])
     with pytest.raises(ValueError, match=r"mpc\.td\.approach_\*: the creep's stopping distance"):
         build_eso_mpc(bad)
+
+
+@pytest.mark.parametrize("backend", ["proxqp", "daqp"])
+def test_the_solver_recovers_after_an_absurd_sample(backend: str) -> None:
+    """Before: one finite but absurd fin sample (1e300) overflowed the QP's gradient, ProxQP
+    warm-started every later solve from the non-finite result, and after a reset all 200
+    constrained steps of a 20° step fell back (DAQP recovered by itself)."""
+    import warnings
+
+    from fincontroller.control.registry import build_fin_servo
+    from fincontroller.controller_config import load_controller_config
+
+    servo = build_fin_servo(
+        "mpc", load_controller_config(overrides=[f"mpc.solver.backend={backend}"])
+    )
+    law = servo.law
+    servo.reset(0.0, 0.0)
+
+    def run(fin_steps: int, cmd: float, fin: float) -> list[float]:
+        out = []
+        for _ in range(fin_steps * servo.decimation):
+            servo.tick(cmd, fin, 0.0)
+            if servo.fin_step_due:
+                out.append(servo.swash_setpoint_rad)
+        return out
+
+    run(10, 0.0, 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the overflow itself
+        glitch = run(1, 0.0, 1e300)
+    assert all(math.isfinite(u) and abs(u) <= law.mpc.spec.u_max for u in glitch)
+    servo.reset(0.0, 0.0)
+    run(1, 0.0, 0.0)
+    before = law.solver.fallbacks
+    setpoints = run(200, math.radians(20.0), 0.0)
+    assert law.solver.solves > 0 and law.solver.fallbacks == before
+    assert all(math.isfinite(u) for u in setpoints)

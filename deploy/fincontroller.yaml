@@ -27,7 +27,7 @@ realtime:
 
 controller:
   name: mpc                 # pid1 | pid2 (the paper's baselines) | mpc
-  config: null              # null: the packaged controller.yaml
+  config: null              # a site file laid over the packaged controller.yaml (only what differs); null: none
   overrides: []
 
 supervision:

@@ -128,7 +128,9 @@ class SupervisionSection:
 @dataclass(frozen=True)
 class ControllerSection:
     name: str = bounded("pid1", choices=("pid1", "pid2", "mpc"))
-    config: str | None = bounded(None, doc="controller YAML; default: packaged controller.yaml")
+    config: str | None = bounded(
+        None, doc="site controller YAML, laid over the packaged controller.yaml key by key"
+    )
     overrides: list[str] = field(default_factory=list)  # KEY=VALUE on the controller YAML
 
 

@@ -149,6 +149,24 @@ def test_an_hpu_level_at_the_end_of_its_dbc_range_is_refused(
         can_codec(cfg)
 
 
+def test_a_partial_site_controller_file_keeps_the_packaged_tuning(tmp_path: Path) -> None:
+    """Before: the site file replaced the packaged controller.yaml, so ``mpc: {horizon: 15}``
+    alone loaded euler / setpoint / fin_loop / h0 1.0 / no swashplate lag (the dataclass
+    defaults) instead of the tuned zoh / measured / base_tick / 1.5 / 10 ms."""
+    from fincontroller.controller_config import load_controller_config
+
+    site = tmp_path / "site.yaml"
+    site.write_text("mpc: {horizon: 15, eso: {theta: 45.0}}\n")
+    c, packaged = load_controller_config(site), load_controller_config()
+    assert c.mpc.horizon == 15 and c.mpc.eso.theta == 45.0
+    assert c.model == packaged.model and c.mpc.td == packaged.mpc.td
+    assert c.mpc.eso.input == "measured" and c.mpc.eso.rate == "base_tick"
+    assert c.mpc.eso.k == packaged.mpc.eso.k
+    site.write_text("mpc: {horizn: 15}\n")  # a typo is still an unknown key
+    with pytest.raises(ConfigError, match=r"mpc\.horizn: unknown key"):
+        load_controller_config(site)
+
+
 def test_controller_config_follows_loop_rates(tmp_path: Path) -> None:
     cfg = load_service_config(
         write(tmp_path, MINIMAL), ["loop.rate_hz=2000", "loop.fin_rate_hz=100"]

@@ -74,11 +74,24 @@ def controllable_basis(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.nd
 
 #: the closed-loop spectral radius of the terminal weight's gain must stay below 1 − this
 STABILITY_MARGIN = 1e-6
+#: largest ‖AT − T(TᵀAT)‖ (relative to ‖A‖) of the controllable basis T still taken as
+#: invariant; rounding gives ~1e-15, a misjudged rank 1e-4 (Ts = 0.1 ms)
+INVARIANCE_TOL = 1e-9
 
 
 def terminal_weight(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> TerminalWeight:
     """S of S = AᵀSA + Q − AᵀSB(R + BᵀSB)⁻¹BᵀSA on the stabilisable part, verified."""
     t = controllable_basis(a, b)
+    # A controllable subspace is A-invariant; if rounding hid one of its directions (a rank
+    # misjudged, e.g. at a very short Ts), the basis is not, and S would be built on the
+    # wrong subspace: refuse instead.
+    defect = float(np.max(np.abs(a @ t - t @ (t.T @ a @ t)), initial=0.0))
+    if defect > INVARIANCE_TOL * max(1.0, float(np.max(np.abs(a)))):
+        raise ValueError(
+            f"the controllable subspace of the model (dimension {t.shape[1]} of "
+            f"{a.shape[0]}) could not be found reliably (A-invariance defect {defect:.2e}); "
+            "is the fin-loop period very short?"
+        )
     ac = t.T @ a @ t
     bc = t.T @ b
     qc = t.T @ q @ t

@@ -191,3 +191,19 @@ def test_lagged_model_terminal_weight_and_closed_form():
     g_eta, _l, _u = mpc.eta_problem()
     eta_closed = -np.linalg.solve(mpc.H_eta, g_eta)
     np.testing.assert_allclose(mpc.eta_of(sv.eta), eta_closed, rtol=1e-8, atol=1e-12)
+
+
+def test_a_controllable_subspace_misjudged_by_rounding_is_refused() -> None:
+    """At Ts = 0.1 ms the smallest controllable singular value fell below the rank tolerance:
+    S was built on a 4-dimensional subspace that is not A-invariant (defect 2.2e-4), 28 % off
+    the right one, and accepted. Now refused, naming the cause; 0.2–5 ms build as before."""
+    from fincontroller.control.registry import build_fin_servo
+    from fincontroller.controller_config import load_controller_config
+
+    def build(ts: str) -> object:
+        cfg = load_controller_config(overrides=[f"fin_loop_period_s={ts}", "base_tick_s=0.0001"])
+        return build_fin_servo("mpc", cfg)
+
+    build("0.0002")
+    with pytest.raises(ValueError, match=r"controllable subspace .* could not be found reliably"):
+        build("0.0001")

@@ -56,9 +56,10 @@ NEEDS_VALUE = {
     "fin_noise", "swash_noise", "fin_delay", "swash_delay", "flood", "garbage", "relief",
     "charge", "pressure_offset", "oil_temperature", "oil_level",
 }  # fmt: skip
+_NUMBER = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"  # no sign: a '+' ends the start time
 _SPEC = re.compile(
     r"^(?P<name>[a-z_]+)(?:=(?P<value>[-+0-9.eE]+))?"
-    r"(?:@(?P<at>[0-9.eE+-]+)(?:\+(?P<dur>[0-9.eE+-]+))?)?$"
+    rf"(?:@(?P<at>{_NUMBER})(?:\+(?P<dur>{_NUMBER}))?)?$"
 )
 
 

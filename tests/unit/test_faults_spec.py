@@ -1,0 +1,40 @@
+"""The plant node's fault specs (hil/faults.py): ``name[=value][@start[+duration]]``."""
+
+from __future__ import annotations
+
+import pytest
+
+from fincontroller.settings import ConfigError
+from hil.faults import FaultSpec, parse_fault
+
+
+@pytest.mark.parametrize(
+    ("text", "spec"),
+    [
+        # before: the start time's pattern took the '+', so every spec with a duration (the
+        # syntax docs/hil.md gives, e.g. fin_dropout@2+1) failed with "could not convert"
+        ("fin_dropout@2+1", FaultSpec("fin_dropout", 0.0, 2.0, 1.0)),
+        ("pause@1.5+0.3", FaultSpec("pause", 0.0, 1.5, 0.3)),
+        ("relief=9e6@1e-1+2.5e0", FaultSpec("relief", 9e6, 0.1, 2.5)),
+        ("fin_noise=-0.1@.5", FaultSpec("fin_noise", -0.1, 0.5, None)),
+        ("fin_dropout@2", FaultSpec("fin_dropout", 0.0, 2.0, None)),
+        ("fin_dropout", FaultSpec("fin_dropout", 0.0, 0.0, None)),
+    ],
+)
+def test_fault_specs_parse(text: str, spec: FaultSpec) -> None:
+    assert parse_fault(text) == spec
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("fin_dropout@2+", "expected name[=value][@start_s[+duration_s]]"),
+        ("fin_dropout@-1", "expected name[=value][@start_s[+duration_s]]"),
+        ("no_such_fault@1", "unknown fault 'no_such_fault'"),
+        ("relief@1", "relief needs a value"),
+    ],
+)
+def test_bad_fault_specs_are_clear_errors(text: str, needle: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_fault(text)
+    assert needle in str(err.value)

@@ -30,7 +30,7 @@ import can
 import numpy as np
 
 from fincontroller.can.bus import BusConfig, ManagedBus
-from fincontroller.can.codec import LOOP_INPUTS, Codec, E2EError
+from fincontroller.can.codec import LOOP_INPUTS, Codec, CounterMonitor, E2EError
 from fincontroller.cliutil import fifo_priority
 from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
 from hil.faults import ActiveFaults, FaultSpec, parse_fault
@@ -115,6 +115,9 @@ class PlantNode:
         self.speed_kn = cfg.node.speed_kn
         self.bus = bus or ManagedBus(cfg.can, receive=("ValveCommand", "CcuCommand"))
         self.decoder = self.codec.decoder(("ValveCommand", "CcuCommand"))
+        # a ValveCommand whose alive counter does not advance (a stuck sender repeating one
+        # frame) is no fresh command: it must not feed the valve watchdog
+        self.valve_counter = CounterMonitor()
         self._valve_id = self.codec.frame_id("ValveCommand")
         # the frames the controller and this node act on: never sent as ``garbage``
         self._reserved_ids = frozenset(
@@ -148,6 +151,7 @@ class PlantNode:
         self.valve_enabled = False
         self.last_valve_s = -math.inf
         self.ticks = 0
+        self._ticks_before = 0
         self.t_s = 0.0
         self.counts = {
             "valve_commands": 0, "valve_e2e_errors": 0, "valve_timeouts": 0,
@@ -178,6 +182,9 @@ class PlantNode:
                 continue
             name, sig = decoded
             if name == "ValveCommand":
+                if not self.valve_counter.check(name, int(sig["AliveCounter"])):
+                    self.counts["valve_e2e_errors"] += 1
+                    continue
                 self.valve_enabled = sig["ValveEnable"] >= 0.5
                 self.valve_a = sig["ValveCurrent"] * 1e-3 if self.valve_enabled else 0.0
                 self.last_valve_s = self.t_s
@@ -204,6 +211,9 @@ class PlantNode:
             if not self._valve_timed_out:
                 self.counts["valve_timeouts"] += 1
                 self._valve_timed_out = True
+                # (the counter is not forgotten: a sender still repeating one frame would
+                # get it accepted once per timeout; a restarted controller's first frames
+                # re-synchronise it, two frames)
             self.valve_a = 0.0
             self.valve_enabled = False  # the driver's own watchdog de-energises the valve
         for _ in range(ticks):
@@ -252,12 +262,17 @@ class PlantNode:
         self.bus.send(msg)
         self.counts["frames_sent"] += 1
 
+    def _due(self, every: int) -> bool:
+        """A ``every``-tick period boundary was crossed since the last call (catch-up ticks
+        advance several at once: testing ``ticks % every == 0`` skipped a period)."""
+        return self.ticks // every != self._ticks_before // every
+
     def _send_periodic(self, f: dict[str, float]) -> None:
         for fin, swash in self._samples:
             self._sensor_frame("fin", self.enc_fin, fin, f)
             self._sensor_frame("swash", self.enc_swash, swash, f)
         self._samples.clear()
-        if self.ticks % 10 == 0:
+        if self._due(10):  # HpuStatus: 10 ms (DBC GenMsgCycleTime)
             st = self.plant.state
             off = f.get("pressure_offset", 0.0)
             msg = self.enc_hpu.pack(
@@ -271,7 +286,7 @@ class PlantNode:
             )
             self.bus.send(msg)
             self.counts["frames_sent"] += 1
-        if self.ticks % 100 == 0:
+        if self._due(100):  # PlantHeartbeat: 100 ms
             self.bus.send(self.enc_hb.pack(1.0, self.t_s))
             self.counts["frames_sent"] += 1
 
@@ -327,6 +342,7 @@ class PlantNode:
         self._receive()
         self._apply_physical_faults(f)
         self.step_physics(ticks)
+        self._ticks_before = self.ticks
         self.ticks += ticks
         self.t_s += ticks * TICK_S
         self._send_periodic(f)

@@ -1,0 +1,59 @@
+"""The plant node (hil/node.py) as the valve driver: its watchdog and frame cadence."""
+
+from __future__ import annotations
+
+import itertools
+
+import can
+
+from fincontroller.can.codec import Codec
+from hil.node import PlantNode, load_node_config
+
+_channels = itertools.count()
+
+
+def _node(*overrides: str) -> tuple[PlantNode, can.BusABC]:
+    channel = f"node-test-{next(_channels)}"
+    node = PlantNode(load_node_config(None, [f"can.channel={channel}", *overrides]))
+    return node, can.Bus(interface="virtual", channel=channel)
+
+
+def test_a_repeated_valve_command_does_not_feed_the_watchdog() -> None:
+    """Before: a stuck sender repeating one ValveCommand (same alive counter) kept the
+    watchdog fed for ever: 5 mA stayed on and drove the fin to the 45° stop in 1 s."""
+    node, tx = _node()  # node.valve_timeout_s: 0.02 s
+    try:
+        enc = Codec().encoder("ValveCommand")
+        frozen = enc.pack(1.0, 5.0)  # enable, 5 mA; its counter never advances after this
+        for _ in range(200):
+            tx.send(frozen)
+            node.tick(1)
+        assert not node.valve_enabled and node.valve_a == 0.0
+        assert node.counts["valve_timeouts"] == 1 and node.counts["valve_e2e_errors"] >= 150
+        # a live sender again (advancing counters): accepted once the counter re-synchronised
+        for _ in range(5):
+            tx.send(enc.pack(1.0, 2.0))
+            node.tick(1)
+        assert node.valve_enabled and node.valve_a == 0.002
+    finally:
+        node.bus.close()
+        tx.shutdown()
+
+
+def test_periodic_frames_keep_their_cycle_through_catch_up_ticks() -> None:
+    """Before: HpuStatus (10 ms) and PlantHeartbeat (100 ms) went out when ``ticks % 10 == 0``;
+    a tick of 2 ms (catch-up after jitter) stepped over such multiples, and a third of the
+    HpuStatus frames were never sent (66 of ~100 in 1 s of 1, 2, 1, 2 … ms ticks)."""
+    node, rx = _node()
+    codec = Codec()
+    try:
+        for i in range(666):  # 999 ms in ticks of 1, 2, 1, 2 … ms
+            node.tick(1 + i % 2)
+        names = []
+        while (msg := rx.recv(timeout=0)) is not None:
+            names.append(codec.name_of(msg.arbitration_id))
+        assert names.count("HpuStatus") == 99  # one per 10 ms boundary crossed
+        assert names.count("PlantHeartbeat") == 9
+    finally:
+        node.bus.close()
+        rx.shutdown()

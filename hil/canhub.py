@@ -204,10 +204,12 @@ class SerialCanHub:
             if now >= next_probe:  # find ports whose node (re)appeared
                 next_probe = now + 0.02
                 for p in self.ports:
-                    if not p.connected and self._read(p) is not None:
+                    if not p.connected and (data := self._read(p)) is not None:
                         p.connected = True
                         p.buf.clear()
                         p.pending = b""
+                        if data:  # what the node sent since it opened: forwarded, not lost
+                            self._ingest(p, data)
                     if p.connected and p.fd not in registered:
                         poll.register(p.fd, select.POLLIN)
                         registered.add(p.fd)
@@ -220,25 +222,28 @@ class SerialCanHub:
                     poll.unregister(fd)
                     registered.discard(fd)
                     continue
-                if not data:
-                    continue
-                port.buf += data
-                frames, skipped = split_frames(port.buf)
-                port.dropped_bytes += skipped
-                if not frames:
-                    continue
-                port.frames_in += len(frames)
-                for other in self.ports:
-                    if other is port or not other.connected:
-                        continue
-                    if other.accept is None:
-                        self._write(other, frames)
-                        continue
-                    keep = [f for f in frames if int.from_bytes(f[6:10], "little") in other.accept]
-                    other.filtered += len(frames) - len(keep)
-                    if keep:
-                        self._write(other, keep)
-                self.frames_forwarded += len(frames)
+                if data:
+                    self._ingest(port, data)
+
+    def _ingest(self, port: _Port, data: bytes) -> None:
+        """Bytes read from ``port``: its whole frames go to every other connected port."""
+        port.buf += data
+        frames, skipped = split_frames(port.buf)
+        port.dropped_bytes += skipped
+        if not frames:
+            return
+        port.frames_in += len(frames)
+        for other in self.ports:
+            if other is port or not other.connected:
+                continue
+            if other.accept is None:
+                self._write(other, frames)
+                continue
+            keep = [f for f in frames if int.from_bytes(f[6:10], "little") in other.accept]
+            other.filtered += len(frames) - len(keep)
+            if keep:
+                self._write(other, keep)
+        self.frames_forwarded += len(frames)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -71,3 +71,32 @@ def _drain(fd: int) -> bytes:
         if not chunk:
             return bytes(out)
         out += chunk
+
+
+def test_the_frames_a_node_sends_right_after_opening_its_port_are_forwarded(
+    tmp_path: Path,
+) -> None:
+    """Before: the hub's connect probe (every 20 ms) read the new node's first bytes and threw
+    them away, uncounted: frames 0–4 sent right after opening never arrived."""
+    import time
+
+    import can
+
+    with SerialCanHub(2, tmp_path / "bus") as hub:
+        rx = can.Bus(interface="serial", channel=hub.links[1], timeout=0.01)
+        try:
+            time.sleep(0.1)  # the reader is connected
+            tx = can.Bus(interface="serial", channel=hub.links[0])
+            try:
+                for k in range(5):  # at once: before the hub's probe has seen the port
+                    tx.send(can.Message(arbitration_id=0x10, data=bytes([k]), is_extended_id=False))
+                got: list[int] = []
+                deadline = time.monotonic() + 2.0
+                while len(got) < 5 and time.monotonic() < deadline:
+                    if (msg := rx.recv(0.01)) is not None:
+                        got.append(msg.data[0])
+            finally:
+                tx.shutdown()
+        finally:
+            rx.shutdown()
+    assert got == [0, 1, 2, 3, 4]

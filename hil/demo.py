@@ -118,10 +118,17 @@ def _demo(args: argparse.Namespace, controller: str) -> int:
             print(f"  done: mode {st['mode']}, faults {st['faults'] or 'none'}, "
                   f"loop lateness p99 {late} µs (last 1000 ticks), "
                   f"max {worst} µs since the daemon started", flush=True)  # fmt: skip
-        rig.stop_plant()
+        plant_rc = rig.stop_plant()
         rc, dt = rig.stop_daemon()
         rig.stop_logger()
         print(f"\ndaemon stopped with exit code {rc} in {dt:.2f} s; CAN log {out / 'bus.asc'}")
+    # the demo's own exit status reports a process that did not end cleanly (after the
+    # figures, which are still worth having)
+    failed = []
+    if rc != 0:
+        failed.append(f"the daemon exited with {rc} (0 expected on SIGTERM)")
+    if plant_rc not in (0, None):
+        failed.append(f"the plant node exited with {plant_rc}")
     plant = load_plant_trace(out / "rig" / "plant.npz")
 
     from hil.plots import plot_comparison
@@ -143,6 +150,9 @@ def _demo(args: argparse.Namespace, controller: str) -> int:
     print(f"\nfigures: {', '.join(str(out / f'{n}.png') for n in args.scenarios)}")
     if args.json:
         print(json.dumps(results))
+    if failed:
+        print(f"fin-hil demo: {'; '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 

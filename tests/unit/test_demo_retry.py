@@ -84,3 +84,57 @@ def test_demo_refuses_bad_names_before_starting_the_rig(
     assert main(["demo", "--out", str(tmp_path / "demo"), *args]) == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "demo").exists()  # nothing was started or written
+
+
+class _StoppingRig:
+    """A rig whose processes end with the given exit codes (no scenario is run)."""
+
+    def __init__(self, daemon_rc: int, plant_rc: int | None) -> None:
+        self.daemon_rc, self.plant_rc = daemon_rc, plant_rc
+
+    def __call__(self, *args: object, **kwargs: object) -> _StoppingRig:
+        return self
+
+    def __enter__(self) -> _StoppingRig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def start_bus(self) -> None: ...
+    def start_logger(self, path: Path) -> None: ...
+    def start_plant(self) -> None: ...
+    def start_daemon(self) -> None: ...
+
+    def status(self) -> dict:
+        return {"mode": "STANDBY", "authority": "REMOTE", "faults": []}
+
+    def stop_plant(self) -> int | None:
+        return self.plant_rc
+
+    def stop_daemon(self) -> tuple[int, float]:
+        return self.daemon_rc, 0.3
+
+    def stop_logger(self) -> None: ...
+
+
+@pytest.mark.parametrize(
+    ("daemon_rc", "plant_rc", "expected"), [(0, 0, 0), (0, None, 0), (1, 0, 1), (0, -9, 1)]
+)
+def test_the_demo_fails_when_a_process_did_not_end_cleanly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    daemon_rc: int, plant_rc: int | None, expected: int,
+) -> None:  # fmt: skip
+    """Before: the daemon's exit code was printed and the demo returned 0 whatever it was."""
+    import argparse
+
+    import hil.demo as demo
+
+    monkeypatch.setattr(demo, "HilRig", _StoppingRig(daemon_rc, plant_rc))
+    monkeypatch.setattr(demo, "load_plant_trace", lambda path: {})
+    args = argparse.Namespace(
+        out=str(tmp_path), scenarios=[], json=False, controller="pid1", transport="serial"
+    )
+    assert demo._demo(args, "pid1") == expected
+    if expected:
+        assert "fin-hil demo: " in capsys.readouterr().err

@@ -142,13 +142,17 @@ def _bus_cases(
         cases[1] = (cases[1][0], drain, lambda: (send(), wait_one()), None)
         cases.append((f"send -> received, round trip ({label})", round_trip, None, None))
     spare = ManagedBus(cfg_tx, open_now=False)
+
+    def reopen() -> None:
+        if not spare.reconnect(0.0):  # the row times successful opens, nothing else
+            raise RuntimeError(f"reconnect did not open a bus: {spare.last_error}")
+
+    def prove_and_close() -> None:  # untimed: a bus that sent a frame is reopened at once
+        spare.send(fin)  # (one closed before sending counts as a failed open: backoff)
+        spare.close()
+
     cases.append(
-        (
-            f"ManagedBus.reconnect, successful open ({label})",
-            lambda: spare.reconnect(0.0),
-            None,
-            spare.close,
-        )
+        (f"ManagedBus.reconnect, successful open ({label})", reopen, None, prove_and_close)
     )
     return cases, close
 

@@ -627,3 +627,23 @@ def test_socketcan_vcan0_if_the_kernel_has_it() -> None:
     finally:
         a.close()
         b.close()
+
+
+def test_the_reconnect_benchmark_times_real_opens() -> None:
+    """Since a bus closed before it sent a frame counts as a failed open (backoff), the bench's
+    reconnect row timed calls that returned at once (0.2 µs "opens"); it now proves each bus
+    before closing it and refuses a call that did not open."""
+    import uuid
+
+    from fincontroller.can.bench import _bus_cases
+
+    cfg = BusConfig(interface="virtual", channel=f"bench-test-{uuid.uuid4().hex}")
+    cases, close = _bus_cases(Codec(), cfg, cfg, "virtual")
+    try:
+        _, reopen, before, after = next(c for c in cases if "reconnect" in c[0])
+        assert before is None and after is not None
+        for _ in range(5):
+            reopen()  # raises if no bus was opened
+            after()
+    finally:
+        close()

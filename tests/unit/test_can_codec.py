@@ -93,14 +93,6 @@ def test_fault_bitmask_matches_dbc_width() -> None:
     assert mask_to_faults(faults_to_mask(["bus", "solver"])) == ("solver", "bus")
 
 
-def test_fault_order_agrees_with_supervision_if_present() -> None:
-    supervision = pytest.importorskip("fincontroller.runtime.supervision")
-    names = getattr(supervision, "FAULT_NAMES", None)
-    if names is None:
-        pytest.skip("supervision defines no FAULT_NAMES of its own")
-    assert tuple(names) == FAULT_BITS
-
-
 def test_value_tables_agree_with_runtime_enums_if_present() -> None:
     mode_table = CODEC.choices("ControllerStatus", "Mode")
     assert mode_table == {

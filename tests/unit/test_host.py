@@ -40,4 +40,4 @@ def test_this_machine_reports_ticks_that_grow() -> None:
         return
     sum(i * i for i in range(200_000))  # let some CPU time pass
     after = read_cpu_ticks()
-    assert after is not None and after.total >= before.total and after.steal >= before.steal
+    assert after is not None and after.total > before.total and after.steal >= before.steal

@@ -1,5 +1,6 @@
 """Fin load moments (eq. 14–16) against hand calculations."""
 
+import itertools
 import math
 
 import pytest
@@ -22,8 +23,13 @@ def test_lift_small_angle_uses_the_lift_slope(load):
 
 
 def test_lift_saturates_at_cl_max(load):
+    """Approaches q·A·C_L,max from below and never falls with the angle (before: only the
+    upper bound was checked, so a lift that dropped to zero in the stall passed)."""
     v = 18 * 1852 / 3600
-    assert load.lift_n(math.pi / 2, 0.0) < 0.5 * 1025 * v * v * 3.0 * 1.25 * 1.0001
+    ceiling = 0.5 * 1025 * v * v * 3.0 * 1.25
+    assert 0.99 * ceiling < load.lift_n(math.pi / 2, 0.0) < ceiling
+    lifts = [load.lift_n(k * DEG, 0.0) for k in range(91)]
+    assert all(b >= a for a, b in itertools.pairwise(lifts))
 
 
 def test_hydrodynamic_moment_turns_fin_back_to_streamline(load):

@@ -745,12 +745,40 @@ def test_overrun_streak(rig: Rig) -> None:
 
 
 def test_every_fault_name_is_covered_above() -> None:
+    """Every fault is tripped by a test of this module through ``trip_and_check`` (named in
+    the call, or in the parametrize list of a test that calls it), except ``internal``,
+    whose trip is checked by the two tests named below. Before: a name anywhere in the
+    source counted, a negative assertion (``"over_travel" not in …``) included."""
+    import ast
     import inspect
     import sys
 
-    src = inspect.getsource(sys.modules[__name__])
-    for name in FAULT_BITS:
-        assert f'"{name}"' in src, name
+    tree = ast.parse(inspect.getsource(sys.modules[__name__]))
+    tripped: set[str] = set()
+    tests = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
+    for fn in tests.values():
+        calls = [
+            c
+            for c in ast.walk(fn)
+            if isinstance(c, ast.Call) and getattr(c.func, "id", "") == "trip_and_check"
+        ]
+        for call in calls:
+            arg = call.args[1]
+            if isinstance(arg, ast.Constant):
+                tripped.add(arg.value)
+            else:  # a parameter: the string constants of the test's parametrize lists
+                for dec in fn.decorator_list:
+                    tripped |= {
+                        n.value
+                        for n in ast.walk(dec)
+                        if isinstance(n, ast.Constant) and n.value in FAULT_BITS
+                    }
+    internal = {
+        "test_exception_anywhere_in_a_tick_is_neutral_and_fault_not_a_dead_loop",
+        "test_an_exception_in_a_tick_is_the_internal_fault_on_can_and_in_finctl",
+    }
+    assert internal <= set(tests)
+    assert set(FAULT_BITS) - tripped == {"internal"}, set(FAULT_BITS) - tripped
 
 
 # -- modes through the loop -------------------------------------------------------------
@@ -820,6 +848,13 @@ def test_zero_speed_needs_low_speed_and_allows_43() -> None:
     r.tick(20)
     assert r.mode is Mode.ZERO_SPEED
     assert r.status()["command_deg"] == pytest.approx(43.0)
+    # the ship speeds up beyond zero_speed_max_kn: the conventional table's limit applies
+    # as well (22° at 18 kn), as docs/operator.md says (before: no test held it)
+    r.script.ship_speed_kn = 18.0
+    r.tick(20)
+    assert r.mode is Mode.ZERO_SPEED
+    assert r.status()["command_deg"] == pytest.approx(22.0)
+    assert r.status()["limit_deg"] == pytest.approx(22.0)
     r.close()
 
 

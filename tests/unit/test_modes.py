@@ -20,6 +20,26 @@ from fincontroller.runtime.modes import (
 
 OK = Conditions(ccu_command_fresh=True, ship_speed_kn=0.0, zero_speed_max_kn=3.0)
 
+# docs/operator.md's transition table, written out here (not taken from modes.py, which would
+# make a wrong table the test's own expectation): requested transitions allowed, from → to
+_S, _P, _C, _Z, _L = Mode.STANDBY, Mode.PARK, Mode.CONVENTIONAL, Mode.ZERO_SPEED, Mode.LOCAL
+TABLE: dict[Mode, set[Mode]] = {
+    Mode.INIT: set(),
+    _S: {_P, _C, _Z, _L},
+    _P: {_S, _C, _Z, _L},
+    _C: {_S, _P, _Z, _L},
+    _Z: {_S, _P, _C, _L},
+    _L: {_S, _P, _C, _Z},
+    Mode.FAULT: set(),
+}
+#: what the CCU may request (docs/operator.md: CCU ModeRequest STANDBY/PARK/CONVENTIONAL/ZERO_SPEED)
+CCU_REQUESTS = {_S, _P, _C, _Z}
+
+
+def test_the_tables_in_the_code_are_the_documented_ones() -> None:
+    assert {m: set(t) for m, t in REQUESTABLE.items()} == TABLE
+    assert set(CCU_MODES) == CCU_REQUESTS
+
 
 def machine_in(mode: Mode, authority: Authority) -> ModeMachine:
     m = ModeMachine(authority)
@@ -42,7 +62,7 @@ def test_operator_under_local_authority_follows_the_table(src: Mode, dst: Mode) 
         assert m.mode is src
     elif src is dst:
         assert d.accepted and m.mode is src
-    elif dst in REQUESTABLE[src]:
+    elif dst in TABLE[src]:
         assert d.accepted, d.reason
         assert m.mode is dst
     else:
@@ -55,9 +75,7 @@ def test_operator_under_local_authority_follows_the_table(src: Mode, dst: Mode) 
 def test_ccu_under_remote_authority(src: Mode, dst: Mode) -> None:
     m = machine_in(src, Authority.REMOTE)
     d = m.request_mode(dst, Source.CCU, OK)
-    allowed = (
-        dst in CCU_MODES and src not in (Mode.INIT, Mode.FAULT) and dst in REQUESTABLE[src]
-    ) or (src is dst and dst in CCU_MODES)
+    allowed = (dst in CCU_REQUESTS and dst in TABLE[src]) or (src is dst and dst in CCU_REQUESTS)
     assert d.accepted is allowed, (src, dst, d.reason)
     assert m.mode is (dst if d.accepted else src)
     if not d.accepted:

@@ -54,23 +54,44 @@ def test_watchdog_for_another_pid_is_ignored() -> None:
     assert Notifier({"WATCHDOG_USEC": "x"}).watchdog_interval_s is None
 
 
-def _in_thread(cfg: RealtimeSection) -> list:
+def _in_thread(cfg: RealtimeSection, seen: dict | None = None) -> list:
+    """``apply_thread_settings`` in a new thread; ``seen`` gets what the kernel then reports
+    for that thread (its scheduling policy) and for the process (locked memory, kB)."""
     out: list = []
-    t = threading.Thread(target=lambda: out.extend(apply_thread_settings(cfg)))
+
+    def run() -> None:
+        out.extend(apply_thread_settings(cfg))
+        if seen is not None:
+            seen["policy"] = os.sched_getscheduler(0)
+            seen["vmlck_kb"] = _vmlck_kb()
+
+    t = threading.Thread(target=run)
     t.start()
     t.join()
     return out
+
+
+def _vmlck_kb() -> int:
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmLck:"):
+                return int(line.split()[1])
+    return 0
 
 
 def test_each_setting_is_reported_applied_or_why_not() -> None:
     assert _in_thread(RealtimeSection(gc_freeze=False)) == []
     (bad,) = _in_thread(RealtimeSection(cpu_affinity=[4095], gc_freeze=False))
     assert bad.setting == "cpu_affinity" and not bad.applied and "EINVAL" in bad.detail
-    (fifo,) = _in_thread(RealtimeSection(sched_fifo_priority=10, gc_freeze=False))
+    seen: dict = {}
+    (fifo,) = _in_thread(RealtimeSection(sched_fifo_priority=10, gc_freeze=False), seen)
     assert fifo.setting == "sched_fifo_priority"
     assert fifo.applied or "EPERM" in fifo.detail  # root, or unprivileged without RLIMIT_RTPRIO
-    (lock,) = _in_thread(RealtimeSection(mlockall=True, gc_freeze=False))
+    # a report of "applied" is checked against the kernel (before: trusted as reported)
+    assert (seen["policy"] == os.SCHED_FIFO) is fifo.applied, (seen, fifo)
+    (lock,) = _in_thread(RealtimeSection(mlockall=True, gc_freeze=False), seen)
     assert lock.setting == "mlockall" and (lock.applied or lock.detail)
+    assert (seen["vmlck_kb"] > 0) is lock.applied, (seen, lock)
     if lock.applied:
         ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).munlockall()
     assert freeze_gc(RealtimeSection(gc_freeze=False)) is None

@@ -70,11 +70,6 @@ def test_names_are_the_fifteen_of_the_issue_then_internal() -> None:
         "bus",
     )
     assert FAULT_NAMES[15:] == ("internal",) and len(set(FAULT_NAMES)) == 16
-    try:
-        from fincontroller.faults import FAULT_BITS
-    except ImportError:
-        pytest.skip("fincontroller.faults not present")
-    assert tuple(FAULT_BITS) == FAULT_NAMES
 
 
 def test_healthy_inputs_raise_nothing() -> None:

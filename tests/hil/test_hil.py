@@ -47,8 +47,9 @@ def test_step_with_mpc_over_can(tmp_path):
     Up to five runs: a host stall of this VM (tens of ms, docs/hil.md) during the MPC's
     braking phase holds the swashplate open and shows as overshoot; a controller that is
     wrong over CAN in every run fails all five. (One that misses in most runs but not all
-    passes: the repeats are there for the host, so this test does not measure a rate.) (Three were not enough on 2026-12-13: one CI run had plant
-    stalls of 20–44 ms in all three, with overshoot 0.6 % and 2.2 %.) A run that cannot
+    passes: the repeats are there for the host, so this test does not measure a rate.)
+    Three were not enough on 2026-12-13: one CI run had plant stalls of 20–44 ms in all
+    three, with overshoot 0.6 % and 2.2 %. A run that cannot
     start its step (the daemon tripped before it, e.g. on a start-up stall) counts as a miss.
     If every run missed on a starved host (the host stole more than 10 % of the CPU time
     over the run and a sleep-loop probe before it woke up late: ``hil.stalls.judge_runs``),

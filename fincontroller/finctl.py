@@ -47,12 +47,24 @@ class Client:
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(self.timeout_s)
         try:
-            s.connect(self.path)
+            # a busy service whose listen queue is full answers EAGAIN (a Unix socket does
+            # not wait for room): that is not "not running", try again within the timeout
+            deadline = time.monotonic() + self.timeout_s
+            while True:
+                try:
+                    s.connect(self.path)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        raise
+                    time.sleep(0.01)
         except OSError as exc:
             s.close()
-            hint = " (is the service running?)" if not isinstance(exc, PermissionError) else ""
+            hint = " (is the service running?)"
             if isinstance(exc, PermissionError):
                 hint = " (are you in the service's group?)"
+            elif isinstance(exc, BlockingIOError):
+                hint = " (the service is running but did not accept the connection in time)"
             raise Unreachable(
                 f"cannot reach fincontroller at {self.path}: {exc.strerror or exc}{hint}"
             ) from None

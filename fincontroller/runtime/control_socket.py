@@ -26,6 +26,7 @@ import socket
 import socketserver
 import stat
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,20 @@ from fincontroller.runtime.modes import Authority, parse_mode
 SOCKET_MODE = 0o660
 ANSWER_TIMEOUT_S = 1.0
 MAX_LINE = 4096
+#: connections served at once; one more is answered with an error and closed. Each is a
+#: thread (its stack locked and resident under mlockall: ~8 MB), and the GIL they take is
+#: the real-time loop's: 100 idle connections locked 1.5 GB, 4 busy ones raised the loop's
+#: lateness p99 from 12 µs to 2.4 ms.
+MAX_CONNECTIONS = 16
+#: a connection that sends no complete request for this long is closed (finctl watch asks
+#: every --interval, 0.5 s by default)
+IDLE_TIMEOUT_S = 60.0
+#: requests on one connection are answered at most this often; status polling by an
+#: operator is far slower, a client looping on the socket is slowed down
+MIN_REQUEST_INTERVAL_S = 0.02
+#: connections the kernel queues before they are accepted (socketserver's default is 5: a
+#: few polling clients made finctl's connect fail with EAGAIN)
+LISTEN_BACKLOG = 64
 
 
 class Dispatcher:
@@ -115,9 +130,22 @@ def _err(text: str) -> dict[str, Any]:
 
 class _Handler(socketserver.StreamRequestHandler):
     server: _Server
+    timeout = IDLE_TIMEOUT_S  # applied to the connection by StreamRequestHandler.setup
 
     def handle(self) -> None:
+        if not self.server.admit():
+            with contextlib.suppress(OSError):
+                self.wfile.write(b'{"ok":false,"error":"too many connections"}\n')
+                self.wfile.flush()
+            return
+        try:
+            self._serve()
+        finally:
+            self.server.leave()
+
+    def _serve(self) -> None:
         skipping = False  # discarding the rest of an over-long line (already answered)
+        last = 0.0
         while True:
             try:
                 line = self.rfile.readline(MAX_LINE + 1)
@@ -145,24 +173,49 @@ class _Handler(socketserver.StreamRequestHandler):
                 self.wfile.flush()
             except OSError:
                 return
+            now = time.monotonic()
+            if now - last < MIN_REQUEST_INTERVAL_S:
+                time.sleep(MIN_REQUEST_INTERVAL_S - (now - last))
+            last = time.monotonic()
 
 
 class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
     daemon_threads = True
     allow_reuse_address = False
+    request_queue_size = LISTEN_BACKLOG
 
     def __init__(self, path: str, dispatcher: Dispatcher) -> None:
         self.dispatcher = dispatcher
+        self._lock = threading.Lock()
+        self.connections = 0
+        self.refused_connections = 0
         super().__init__(path, _Handler, bind_and_activate=False)
+
+    def admit(self) -> bool:
+        with self._lock:
+            if self.connections >= MAX_CONNECTIONS:
+                self.refused_connections += 1
+                return False
+            self.connections += 1
+            return True
+
+    def leave(self) -> None:
+        with self._lock:
+            self.connections -= 1
 
 
 def _someone_listens(path: Path) -> bool:
+    """Whether a process serves the socket at ``path``. Only a refused connection (or a
+    vanished file) means a stale socket: a busy server whose backlog is full answers EAGAIN,
+    and was taken for stale (a second daemon then replaced the live one's socket)."""
     probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     probe.settimeout(0.5)
     try:
         probe.connect(str(path))
-    except OSError:
+    except (ConnectionRefusedError, FileNotFoundError):
         return False
+    except OSError:
+        return True  # EAGAIN, a time-out: someone is there, only busy
     finally:
         probe.close()
     return True
@@ -177,6 +230,7 @@ class ControlServer:
         self.dispatcher = Dispatcher(loop)
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
+        self._bound: tuple[int, int] = (-1, -1)  # (st_dev, st_ino) of the socket bound
 
     def start(self) -> None:
         """Bind and listen; OSError (e.g. the directory is missing) propagates to the caller."""
@@ -193,6 +247,8 @@ class ControlServer:
             server.server_bind()
         finally:
             os.umask(old)
+        st = p.lstat()
+        self._bound = (st.st_dev, st.st_ino)
         os.chmod(p, SOCKET_MODE)
         if self.group is not None:
             os.chown(p, -1, grp.getgrnam(self.group).gr_gid)
@@ -211,5 +267,8 @@ class ControlServer:
         server.server_close()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
+        # only the socket this server bound: another daemon's (started against it) stays
         with contextlib.suppress(FileNotFoundError):
-            self.path.unlink()
+            st = self.path.lstat()
+            if (st.st_dev, st.st_ino) == self._bound:
+                self.path.unlink()

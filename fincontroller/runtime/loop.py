@@ -1047,6 +1047,8 @@ class ControlLoop:
                 "window_ticks": len(lat),
             },
             "stopping": bool(s["stopping"]),
+            # events the log queue lost while full (the oldest go first: never silent)
+            "log_dropped": self.log.dropped,
         }
 
     def faults_detail(self) -> dict[str, Any]:

@@ -207,6 +207,7 @@ class Service:
             valve_ma=status["valve_ma"],
             faults=status["faults"],
             loop=status["loop"],
+            log_dropped=status["log_dropped"],
             realtime=self.rt_report,
         )
         bus.close()

@@ -345,3 +345,58 @@ def test_dropped_request_is_withdrawn_and_never_applied(monkeypatch) -> None:
     rig.tick()
     assert rig.loop.modes.authority is Authority.REMOTE
     rig.close()
+
+
+def test_a_busy_live_socket_is_not_taken_for_stale(tmp_path: Path, monkeypatch) -> None:
+    """Before: the probe's connect failed with EAGAIN on a live daemon whose listen queue
+    was full, the socket was taken for stale, and a second daemon replaced it; the first
+    one's stop then unlinked the second one's socket."""
+    rig = Rig()
+    p = tmp_path / "s.sock"
+    live = ControlServer(p, rig.loop)
+    live.start()
+    try:
+
+        def busy(self: socket.socket, address: object) -> None:
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+
+        with monkeypatch.context() as m:
+            m.setattr(socket.socket, "connect", busy)
+            assert control_socket._someone_listens(p)
+        with pytest.raises(OSError, match="another fincontroller"):
+            ControlServer(p, rig.loop).start()
+        # a socket that is not the one this server bound is left alone by its stop()
+        ino = p.lstat().st_ino
+        p.unlink()
+        other = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        other.bind(str(p))
+        live.stop()
+        assert p.exists() and p.lstat().st_ino != ino
+        other.close()
+    finally:
+        live.stop()
+        rig.close()
+
+
+def test_connections_beyond_the_limit_are_refused_and_idle_ones_time_out(
+    idle_server, monkeypatch
+) -> None:
+    """Before: one thread per connection, unbounded and never timed out (100 idle ones
+    locked 1.5 GB under mlockall; 4 busy ones raised the loop's lateness p99 to 2.4 ms)."""
+    _, path = idle_server
+    monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)
+    conns = [Conn(path) for _ in range(control_socket.MAX_CONNECTIONS)]
+    for c in conns:  # each one served (and counted) before the next opens
+        c.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+        assert c.answer()["ok"]
+    extra = Conn(path)
+    assert extra.answer() == {"ok": False, "error": "too many connections"}
+    extra.close()
+    time.sleep(0.6)  # idle beyond the (test's) timeout: the server closes them
+    for c in conns:
+        assert c.sock.recv(1) == b""  # closed by the server
+        c.close()
+    again = Conn(path)  # and there is room again
+    again.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+    assert again.answer()["ok"]
+    again.close()

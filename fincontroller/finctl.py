@@ -34,6 +34,10 @@ class Unreachable(Exception):  # noqa: N818 - reads better at the call site
     """The daemon could not be reached or answered nonsense."""
 
 
+class _Closed(Unreachable):
+    """The service closed the connection (or reset it) before answering."""
+
+
 class Client:
     """One connection to the control socket; ``call(doc)`` sends a request, returns the answer."""
 
@@ -71,6 +75,18 @@ class Client:
         self._sock = s
 
     def call(self, doc: dict[str, Any]) -> dict[str, Any]:
+        """Send ``doc``, return the answer. A read-only request (status, faults) on a
+        connection the service closed meanwhile (idle for its 60 s limit, e.g. ``watch
+        --interval 90``) is sent again once on a new connection."""
+        try:
+            return self._call(doc)
+        except _Closed:
+            if doc.get("cmd") not in ("status", "faults"):
+                raise
+            self.close()
+            return self._call(doc)
+
+    def _call(self, doc: dict[str, Any]) -> dict[str, Any]:
         if self._sock is None:
             self.connect()
         assert self._sock is not None
@@ -79,10 +95,12 @@ class Client:
             while b"\n" not in self._buf:
                 chunk = self._sock.recv(65536)
                 if not chunk:
-                    raise Unreachable("fincontroller closed the connection")
+                    raise _Closed("fincontroller closed the connection")
                 self._buf += chunk
         except TimeoutError:
             raise Unreachable(f"fincontroller did not answer within {self.timeout_s:g} s") from None
+        except (BrokenPipeError, ConnectionResetError) as exc:
+            raise _Closed(f"connection to fincontroller failed: {exc}") from None
         except OSError as exc:
             raise Unreachable(f"connection to fincontroller failed: {exc}") from None
         line, _, self._buf = self._buf.partition(b"\n")
@@ -98,6 +116,7 @@ class Client:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+        self._buf = b""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -313,6 +313,12 @@ def _check_zero_speed_load(cfg: ServiceConfig) -> None:
     pts = m.conventional_speed_limit
     rated = max(p.limit_deg * p.speed_kn**2 for p in pts)
     load = m.zero_speed_limit_deg * m.zero_speed_max_kn**2
+    if load > 0.0 and rated == 0.0:
+        raise ConfigError(
+            "modes.conventional_speed_limit: no point above 0 kn rates the fin's load, so "
+            f"ZERO_SPEED up to modes.zero_speed_max_kn ({m.zero_speed_max_kn:g} kn) cannot be "
+            "checked against it; give the rated limit at a speed (e.g. the design speed)"
+        )
     if load > rated:
         top = max(pts, key=lambda p: p.limit_deg * p.speed_kn**2)
         v_ok = math.sqrt(rated / m.zero_speed_limit_deg)

@@ -263,8 +263,10 @@ class PlantNode:
         self.counts["frames_sent"] += 1
 
     def _due(self, every: int) -> bool:
-        """A ``every``-tick period boundary was crossed since the last call (catch-up ticks
-        advance several at once: testing ``ticks % every == 0`` skipped a period)."""
+        """One or more ``every``-tick period boundaries were crossed since the last call
+        (catch-up ticks advance several at once: testing ``ticks % every == 0`` skipped a
+        period). One frame goes out then, also if a long catch-up crossed two boundaries
+        (``max_catchup_ticks`` is 3 by default, below the 10-tick HpuStatus period)."""
         return self.ticks // every != self._ticks_before // every
 
     def _send_periodic(self, f: dict[str, float]) -> None:

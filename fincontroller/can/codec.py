@@ -540,11 +540,12 @@ class CounterMonitor:
     * ``delta > max_delta`` (too many lost, or out of order) is an error.
 
     After an error the monitor re-synchronises on the new value, so one discontinuity gives
-    one error, not an error storm; but the frame after an error is not accepted yet, even
+    one error, not an error storm; but after a jump the next frame is not accepted yet, even
     as a valid successor: it only confirms the new sequence (counted in :attr:`resyncs`),
-    and the one after it is accepted. So one discontinuity costs two frames, and a sender
-    replaying two stored frames (counters 7, 8, 7, 8, …) never gets a frame through (before,
-    every second one was accepted). Call :meth:`reset` after a timeout of that message.
+    and the one after it is accepted. So a jump costs two frames, and a sender replaying two
+    stored frames (counters 7, 8, 7, 8, …: every 8 → 7 is a jump) never gets a frame through
+    (before, every second one was accepted). A repeat (a duplicated frame) costs that frame
+    only. Call :meth:`reset` after a timeout of that message.
     """
 
     def __init__(self, max_delta: int = 2) -> None:
@@ -566,9 +567,8 @@ class CounterMonitor:
         if last is None:
             return True
         delta = (counter - last) % COUNTER_MODULO
-        if delta == 0:
+        if delta == 0:  # a duplicate (double reception): the next successor is fine
             self.repeats[name] = self.repeats.get(name, 0) + 1
-            self._unsynced.add(name)
             return False
         if delta > self.max_delta:
             self.jumps[name] = self.jumps.get(name, 0) + 1

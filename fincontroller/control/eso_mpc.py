@@ -178,7 +178,9 @@ class EsoMpcLaw:
             return cmd, rate
         self._cmd_steps += 1
         if self._cmd_rate != 0.0 and self._cmd_steps < self._cmd_interval:
-            return cmd + self._cmd_rate * (self._cmd_steps * ts), self._cmd_rate
+            ahead = cmd + self._cmd_rate * (self._cmd_steps * ts)
+            lim = self.fin_limit_rad  # extrapolated, never beyond the command's own limit
+            return (lim if ahead > lim else (-lim if ahead < -lim else ahead)), self._cmd_rate
         return cmd, 0.0
 
     def _swash_ref(self, j: int) -> float:

@@ -38,8 +38,8 @@ ANSWER_TIMEOUT_S = 1.0
 MAX_LINE = 4096
 #: connections served at once; one more is answered with an error and closed. Each is a
 #: thread (its stack locked and resident under mlockall: ~8 MB), and the GIL they take is
-#: the real-time loop's: 100 idle connections locked 1.5 GB, 4 busy ones raised the loop's
-#: lateness p99 from 12 µs to 2.4 ms.
+#: the real-time loop's (measured once, docs/operator.md: 100 idle connections locked
+#: 1.5 GB under mlockall, 4 busy ones raised the loop's lateness p99 from 12 µs to 2.4 ms).
 MAX_CONNECTIONS = 16
 #: a connection that sends no complete request for this long is closed (finctl watch asks
 #: every --interval, 0.5 s by default)
@@ -212,10 +212,12 @@ def _someone_listens(path: Path) -> bool:
     probe.settimeout(0.5)
     try:
         probe.connect(str(path))
-    except (ConnectionRefusedError, FileNotFoundError):
-        return False
-    except OSError:
+    except (BlockingIOError, TimeoutError):
         return True  # EAGAIN, a time-out: someone is there, only busy
+    except PermissionError as exc:
+        raise OSError(f"{path}: cannot tell whether it is in use: {exc}") from None
+    except OSError:
+        return False  # refused, gone: a stale socket
     finally:
         probe.close()
     return True

@@ -975,7 +975,7 @@ class ControlLoop:
             b.solver_fallbacks = tel.qp_fallbacks
             b.estimator_resets = tel.estimator_resets
             b.rejected_inputs = tel.rejected_inputs
-            b.bus_healthy = self.bus.healthy
+            b.bus_healthy = self.x.bus_healthy  # as supervision saw it: open and proven
             b.stopping = self.stopping
         finally:  # even again even if a telemetry read raised: readers must not starve
             b.seq += 1

@@ -340,15 +340,15 @@ def test_counter_monitor_accepts_sequence_with_wrap() -> None:
 def test_counter_monitor_repeat_jump_and_resync() -> None:
     mon = CounterMonitor(max_delta=2)
     assert mon.check("Fin", 14)  # first frame: always accepted
-    assert not mon.check("Fin", 14)  # repeat
-    assert not mon.check("Fin", 15)  # a successor, but it only confirms the new sequence
+    assert not mon.check("Fin", 14)  # repeat (a duplicate): that frame only
+    assert mon.check("Fin", 15)
     assert mon.check("Fin", 1)  # delta 2 over the wrap: one frame lost, tolerated
     assert mon.lost == {"Fin": 1}
     assert not mon.check("Fin", 4)  # delta 3: too many lost
     assert not mon.check("Fin", 5)  # resynchronised on 4: confirms
     assert mon.check("Fin", 6)
     assert mon.repeats == {"Fin": 1} and mon.jumps == {"Fin": 1}
-    assert mon.resyncs == {"Fin": 2}
+    assert mon.resyncs == {"Fin": 1}
     assert mon.check("Swash", 9)  # names are independent
     assert not mon.check("Fin", 9)  # a jump; the reset forgets it …
     mon.reset("Fin")

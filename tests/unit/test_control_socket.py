@@ -400,3 +400,14 @@ def test_connections_beyond_the_limit_are_refused_and_idle_ones_time_out(
     again.send(json.dumps({"cmd": "status"}).encode() + b"\n")
     assert again.answer()["ok"]
     again.close()
+
+
+def test_finctl_watch_outlives_the_idle_timeout(idle_server, monkeypatch, capsys) -> None:
+    """Before: watch kept one connection; once the server closed it as idle (60 s), the next
+    refresh failed with a broken pipe (exit 2). A read-only request now reconnects once."""
+    from fincontroller import finctl
+
+    _, path = idle_server
+    monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)  # stands for the 60 s
+    rc = finctl.main(["--socket", path, "watch", "--interval", "0.5", "--count", "2"])
+    assert rc == 0, capsys.readouterr().err

@@ -166,6 +166,16 @@ def test_a_sender_replaying_two_frames_trips_e2e(rig: Rig, frame: str, name: str
     assert n <= 6  # three rejected frames in a row (before: every second one got through)
 
 
+def test_one_duplicated_hpu_frame_is_no_fault(rig: Rig) -> None:
+    """A repeated alive counter costs that frame only. (For one commit of this session the
+    next frame was rejected too, and one duplicated HpuStatus left a 30 ms gap: over its
+    20 ms timeout, a bus trip with every frame on time.)"""
+    active_rig(rig)
+    rig.script.repeat_counter["HpuStatus"] = 1
+    rig.tick(60)
+    assert rig.mode is Mode.LOCAL and rig.status()["faults"] == []
+
+
 def test_fin_out_of_range_implausible_rate(rig: Rig) -> None:
     active_rig(rig)
     values = iter([5.0, -5.0, 5.0, -5.0, 5.0])

@@ -112,6 +112,12 @@ def test_errors_name_the_key(tmp_path: Path, text: str, overrides: list[str], ne
 def test_zero_speed_up_to_the_tables_rated_load_is_accepted(tmp_path: Path) -> None:
     cfg = load_service_config(write(tmp_path, MINIMAL), ["modes.zero_speed_max_kn=12.9"])
     assert cfg.modes.zero_speed_max_kn == 12.9
+    one_point = (
+        MINIMAL + "modes:\n  conventional_speed_limit:\n    - {speed_kn: 0, limit_deg: 30}\n"
+    )
+    with pytest.raises(ConfigError, match="no point above 0 kn rates the fin's load"):
+        load_service_config(write(tmp_path, one_point))
+    load_service_config(write(tmp_path, one_point), ["modes.zero_speed_max_kn=0"])
 
 
 def test_a_ccu_timeout_of_one_dbc_cycle_is_refused(tmp_path: Path) -> None:

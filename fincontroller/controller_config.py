@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
 
 from fincontroller.control.config import ControllerConfig
-from fincontroller.settings import apply_overrides, from_mapping, load_yaml
+from fincontroller.settings import apply_overrides, from_mapping, load_yaml, merge_trees
 
 DEFAULT_CONTROLLER_FILE = Path(__file__).with_name("control") / "controller.yaml"
 
@@ -25,17 +24,6 @@ def load_controller_config(
     """
     tree = load_yaml(DEFAULT_CONTROLLER_FILE)
     if path is not None:
-        tree = _laid_over(tree, load_yaml(path))
+        tree = merge_trees(tree, load_yaml(path))
     tree = apply_overrides(tree, overrides)
     return from_mapping(ControllerConfig, tree)
-
-
-def _laid_over(base: dict[str, Any], site: dict[str, Any]) -> dict[str, Any]:
-    """``site`` over ``base``: mappings merge key by key, anything else (lists too) replaces."""
-    out = dict(base)
-    for key, value in site.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _laid_over(out[key], value)
-        else:
-            out[key] = value
-    return out

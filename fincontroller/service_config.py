@@ -24,7 +24,14 @@ from fincontroller.control.config import ControllerConfig
 from fincontroller.control.fin import FinServo
 from fincontroller.controller_config import load_controller_config
 from fincontroller.runtime.supervision import Limits
-from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
+from fincontroller.settings import (
+    ConfigError,
+    apply_overrides,
+    bounded,
+    from_mapping,
+    load_yaml,
+    merge_trees,
+)
 
 INTERFACES = ("socketcan", "virtual", "serial")
 
@@ -205,21 +212,11 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in top.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def config_tree(path: str | Path | None, overrides: Iterable[str] = ()) -> dict[str, Any]:
     """Defaults ← file ← overrides, as a plain tree (not validated)."""
     tree = _defaults(ServiceConfig)
     if path is not None:
-        tree = _merge(tree, load_yaml(path))
+        tree = merge_trees(tree, load_yaml(path))
     return apply_overrides(tree, overrides)
 
 
@@ -232,7 +229,7 @@ def load_service_config(path: str | Path | None, overrides: Iterable[str] = ()) 
 
 def service_config_from(tree: dict[str, Any], overrides: Iterable[str] = ()) -> ServiceConfig:
     """As :func:`load_service_config` from an in-memory tree merged over the defaults."""
-    full = apply_overrides(_merge(_defaults(ServiceConfig), tree), overrides)
+    full = apply_overrides(merge_trees(_defaults(ServiceConfig), tree), overrides)
     cfg = from_mapping(ServiceConfig, full)
     validate(cfg)
     return cfg

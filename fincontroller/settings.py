@@ -49,6 +49,18 @@ class ConfigError(ValueError):
     """A configuration value or key that the program refuses to start with."""
 
 
+def merge_trees(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``top`` laid over ``base``: mappings merge key by key, anything else (lists too)
+    replaces; neither input is changed."""
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_trees(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML mapping from ``path``; a missing file or non-mapping top level is an error."""
     p = Path(path)

@@ -151,7 +151,6 @@ class PlantNode:
         self.valve_enabled = False
         self.last_valve_s = -math.inf
         self.ticks = 0
-        self._ticks_before = 0
         self.t_s = 0.0
         self.counts = {
             "valve_commands": 0, "valve_e2e_errors": 0, "valve_timeouts": 0,
@@ -262,19 +261,20 @@ class PlantNode:
         self.bus.send(msg)
         self.counts["frames_sent"] += 1
 
-    def _due(self, every: int) -> bool:
+    def _due(self, every: int, ticks: int) -> bool:
         """One or more ``every``-tick period boundaries were crossed since the last call
         (catch-up ticks advance several at once: testing ``ticks % every == 0`` skipped a
         period). One frame goes out then, also if a long catch-up crossed two boundaries
         (``max_catchup_ticks`` is 3 by default, below the 10-tick HpuStatus period)."""
-        return self.ticks // every != self._ticks_before // every
+        return self.ticks // every != (self.ticks - ticks) // every
 
-    def _send_periodic(self, f: dict[str, float]) -> None:
+    def _send_periodic(self, f: dict[str, float], ticks: int) -> None:
+        """The samples of this call's ``ticks``, and the periodic frames that fell due."""
         for fin, swash in self._samples:
             self._sensor_frame("fin", self.enc_fin, fin, f)
             self._sensor_frame("swash", self.enc_swash, swash, f)
         self._samples.clear()
-        if self._due(10):  # HpuStatus: 10 ms (DBC GenMsgCycleTime)
+        if self._due(10, ticks):  # HpuStatus: 10 ms (DBC GenMsgCycleTime)
             st = self.plant.state
             off = f.get("pressure_offset", 0.0)
             msg = self.enc_hpu.pack(
@@ -288,7 +288,7 @@ class PlantNode:
             )
             self.bus.send(msg)
             self.counts["frames_sent"] += 1
-        if self._due(100):  # PlantHeartbeat: 100 ms
+        if self._due(100, ticks):  # PlantHeartbeat: 100 ms
             self.bus.send(self.enc_hb.pack(1.0, self.t_s))
             self.counts["frames_sent"] += 1
 
@@ -344,10 +344,9 @@ class PlantNode:
         self._receive()
         self._apply_physical_faults(f)
         self.step_physics(ticks)
-        self._ticks_before = self.ticks
         self.ticks += ticks
         self.t_s += ticks * TICK_S
-        self._send_periodic(f)
+        self._send_periodic(f, ticks)
         self._send_junk(f, ticks * TICK_S)
         if not self.bus.healthy:
             self.bus.reconnect(self.t_s)

@@ -61,8 +61,8 @@ class ProxQpBackend:
     """``proxsuite.proxqp.dense.QP`` (box mode), warm-started and hardened (design notes §7).
 
     A result that is not finite (e.g. after a gradient of ~1e300 from an absurd estimate)
-    would warm-start, and corrupt, every later solve; the QP is then built afresh from H and
-    C (an allocation, on this failure path only) and solves the current problem cold.
+    would warm-start, and corrupt, every later solve; the next solve then builds the QP
+    afresh from H and C (an allocation, on this failure path only) and solves cold.
     """
 
     name = "proxqp"
@@ -82,7 +82,7 @@ class ProxQpBackend:
         self.x = np.zeros(self._n)
         self.iterations = 0
         self.rebuilds = 0  # QPs built afresh after a non-finite result
-        self._qp = self._build(g, lo, hi)
+        self._qp: Any = self._build(g, lo, hi)
 
     def _build(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
         """A new QP on (H, C) with gradient ``g`` and bounds, solved once (cold)."""
@@ -110,22 +110,20 @@ class ProxQpBackend:
         return qp
 
     def solve(self, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
-        qp = self._qp
         n = self._n
-        qp.update(g=g, l=lo[n:], u=hi[n:], l_box=lo[:n], u_box=hi[:n], mu_in=self._mu_in)
-        qp.solve()
+        if self._qp is None:  # the last result was not finite: a fresh QP, solved cold
+            self.rebuilds += 1
+            self._qp = qp = self._build(g, lo, hi)
+        else:
+            qp = self._qp
+            qp.update(g=g, l=lo[n:], u=hi[n:], l_box=lo[:n], u_box=hi[:n], mu_in=self._mu_in)
+            qp.solve()
         res = qp.results
         self.iterations = int(res.info.iter)
         self.x[:] = res.x
         if not np.isfinite(self.x).all():
-            self.rebuilds += 1
-            self._qp = qp = self._build(g, lo, hi)  # this problem again, from scratch
-            res = qp.results
-            self.iterations += int(res.info.iter)
-            self.x[:] = res.x
-            if not np.isfinite(self.x).all():  # the problem itself is bad: cold next time
-                self._qp = self._build(np.zeros(n), np.full(lo.shape, -1.0), np.ones(hi.shape))
-                return False
+            self._qp = None  # its warm start would carry this into every later solve
+            return False
         return res.info.status == self._solved
 
 

@@ -163,39 +163,16 @@ def test_a_bad_dbc_is_a_config_error_naming_can_dbc(
         assert not (tmp_path / "ctl.sock").exists()
 
 
-def test_a_socket_group_that_does_not_exist_refuses_the_start(tmp_path: Path) -> None:
-    """Before: the run died with a KeyError traceback after opening the bus, leaving the
-    socket file behind. A --check elsewhere (a target's configuration on a workstation or
-    in CI) warns instead, so that the rest of the configuration can still be checked."""
+def _refused_at_start_warned_by_check(
+    tmp_path: Path, setting: str, needle: str, env: dict[str, str] | None = None
+) -> list[str]:
+    """``run --set SETTING`` exits 2 with ``configuration error: NEEDLE``; ``--check`` exits 0
+    with ``warning: NEEDLE``; neither leaves a socket. Returns the run command."""
     cfg = write_config(tmp_path)
     cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
-    needle = "service.socket_group: no such group on this machine: 'no-such-group-fc'"
     for extra, rc, prefix in (([], 2, "configuration error"), (["--check"], 0, "warning")):
         r = subprocess.run(
-            [*cmd, "--set", "service.socket_group=no-such-group-fc", *extra],
-            capture_output=True,
-            text=True,
-            cwd=REPO,
-            timeout=60,
-        )
-        assert r.returncode == rc, (extra, r.returncode, r.stdout, r.stderr)
-        assert f"fincontroller: {prefix}: {needle}" in r.stderr
-        assert "Traceback" not in r.stderr
-        assert not (tmp_path / "ctl.sock").exists()
-
-
-def test_a_disabled_watchdog_under_a_manager_that_asks_for_one_refuses_the_start(
-    tmp_path: Path,
-) -> None:
-    """Before: the daemon started, never fed the manager's watchdog and was killed by
-    SIGABRT every WatchdogSec (no neutral-valve shutdown), then the unit stayed failed."""
-    cfg = write_config(tmp_path)
-    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg)]
-    needle = "service.watchdog is false, but the service manager asks for a watchdog"
-    env = {**os.environ, "WATCHDOG_USEC": "2000000"}
-    for extra, rc, prefix in (([], 2, "configuration error"), (["--check"], 0, "warning")):
-        r = subprocess.run(
-            [*cmd, "--set", "service.watchdog=false", *extra],
+            [*cmd, "--set", setting, *extra],
             capture_output=True,
             text=True,
             cwd=REPO,
@@ -204,7 +181,34 @@ def test_a_disabled_watchdog_under_a_manager_that_asks_for_one_refuses_the_start
         )
         assert r.returncode == rc, (extra, r.returncode, r.stdout, r.stderr)
         assert f"fincontroller: {prefix}: {needle}" in r.stderr
+        assert "Traceback" not in r.stderr
         assert not (tmp_path / "ctl.sock").exists()
+    return cmd
+
+
+def test_a_socket_group_that_does_not_exist_refuses_the_start(tmp_path: Path) -> None:
+    """Before: the run died with a KeyError traceback after opening the bus, leaving the
+    socket file behind. A --check elsewhere (a target's configuration on a workstation or
+    in CI) warns instead, so that the rest of the configuration can still be checked."""
+    _refused_at_start_warned_by_check(
+        tmp_path,
+        "service.socket_group=no-such-group-fc",
+        "service.socket_group: no such group on this machine: 'no-such-group-fc'",
+    )
+
+
+def test_a_disabled_watchdog_under_a_manager_that_asks_for_one_refuses_the_start(
+    tmp_path: Path,
+) -> None:
+    """Before: the daemon started, never fed the manager's watchdog and was killed by
+    SIGABRT every WatchdogSec (no neutral-valve shutdown), then the unit stayed failed."""
+    env = {**os.environ, "WATCHDOG_USEC": "2000000"}
+    cmd = _refused_at_start_warned_by_check(
+        tmp_path,
+        "service.watchdog=false",
+        "service.watchdog is false, but the service manager asks for a watchdog",
+        env,
+    )
     # meant for another process (WATCHDOG_PID): not this daemon's concern
     r = subprocess.run(
         [*cmd, "--set", "service.watchdog=false", "--check"],

@@ -270,12 +270,13 @@ def parse_filters(items: list[str]) -> dict[int, frozenset[int]]:
 def main(args: argparse.Namespace) -> int:
     hub = SerialCanHub(args.ports, args.dir, parse_filters(args.filter))
     print(" ".join(hub.links), flush=True)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop: list[int] = []  # a plain flag: Event.set() in a handler can deadlock its wait()
+    signal.signal(signal.SIGTERM, lambda signum, _frame: stop.append(signum))
+    signal.signal(signal.SIGINT, lambda signum, _frame: stop.append(signum))
     raise_to_fifo(args.fifo, "can-hub")  # before start(): the hub's thread inherits it
     with hub:
-        stop.wait()
+        while not stop:
+            time.sleep(0.05)
     return 0
 
 

@@ -4,6 +4,11 @@ Implemented here in a few lines instead of a dependency: a message is ``KEY=VALU
 sent as one datagram to the path in ``NOTIFY_SOCKET`` (a leading ``@`` means the Linux
 abstract namespace). Without ``NOTIFY_SOCKET`` (not started by systemd) every call is a
 no-op. Sending never raises: a failure is counted and the last error kept.
+
+Sending never blocks either: a manager that stops reading lets its queue fill
+(``/proc/sys/net/unix/max_dgram_qlen``, 10 by default), and a blocking ``sendto`` then
+waits for good, holding up the thread that must act on SIGTERM. With ``MSG_DONTWAIT`` the
+message is dropped (``EAGAIN``) and counted instead; the next watchdog tries again.
 """
 
 from __future__ import annotations
@@ -47,7 +52,8 @@ class Notifier:
         if self._sock is None or self.address is None:
             return False
         try:
-            self._sock.sendto(message.encode("utf-8", "replace"), self.address)
+            data = message.encode("utf-8", "replace")
+            self._sock.sendto(data, socket.MSG_DONTWAIT, self.address)
         except OSError as exc:
             self.failures += 1
             self.last_error = str(exc)

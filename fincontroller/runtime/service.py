@@ -174,8 +174,10 @@ class Service:
             return EXIT_STARTUP
 
         def on_signal(signum: int, _frame: object) -> None:
+            # a plain flag only: the handler runs on this (the supervising) thread, maybe
+            # inside stop.wait() holding the Event's lock, where stop.set() would deadlock;
+            # the loop sees the flag within a tick, ends, and its thread sets stop
             loop.request_stop()
-            self.stop.set()
 
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+import time
 import tty
 from pathlib import Path
 
@@ -100,3 +104,28 @@ def test_the_frames_a_node_sends_right_after_opening_its_port_are_forwarded(
         finally:
             rx.shutdown()
     assert got == [0, 1, 2, 3, 4]
+
+
+def test_the_hub_process_exits_0_on_sigterm_and_sigint(tmp_path: Path) -> None:
+    """The signal handlers only set a flag (an Event.set() there can deadlock the main
+    thread's wait); the hub must still notice within its 50 ms poll and exit cleanly."""
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        folder = tmp_path / f"links-{signum}"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hil.canhub", "--ports", "2", "--dir", str(folder)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            cwd=Path(__file__).resolve().parents[2],
+        )
+        try:
+            links = proc.stdout.readline().decode().split()
+            assert len(links) == 2 and all(os.path.exists(link) for link in links), links
+            t0 = time.monotonic()
+            proc.send_signal(signum)
+            code = proc.wait(timeout=5)
+            elapsed = time.monotonic() - t0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+        assert code == 0 and elapsed < 1.0, (signum, code, elapsed)

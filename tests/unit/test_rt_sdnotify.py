@@ -35,6 +35,27 @@ def test_notifier_sends_datagrams(tmp_path: Path) -> None:
     n.close()
 
 
+def test_a_full_receiver_queue_drops_and_counts_never_blocks(tmp_path: Path) -> None:
+    """A manager that does not read: its queue fills (max_dgram_qlen) and a blocking send
+    would hang the caller for good; each message it cannot take is dropped and counted."""
+    path = str(tmp_path / "n.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(path)
+    n = Notifier({"NOTIFY_SOCKET": path})
+    results: list[bool] = []
+    sender = threading.Thread(target=lambda: results.extend(n.watchdog() for _ in range(200)))
+    sender.start()
+    sender.join(timeout=5.0)
+    hung = sender.is_alive()
+    srv.close()  # a blocked sender (the old code) fails with the receiver gone: no hang here
+    sender.join(timeout=5.0)
+    assert not hung, "notify() blocked on a full receiver queue"
+    assert len(results) == 200 and results[0] is True
+    dropped = results.count(False)
+    assert dropped > 0 and n.failures == dropped and n.sent == 200 - dropped
+    n.close()
+
+
 def test_abstract_namespace_and_absent_socket() -> None:
     name = f"fincontroller-test-{os.getpid()}"
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

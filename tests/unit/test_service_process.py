@@ -252,6 +252,29 @@ def test_signal_neutral_final_status_exit_0_within_1s(tmp_path: Path, signum: in
     assert not (tmp_path / "ctl.sock").exists()  # socket removed on the way out
 
 
+def test_sigterm_exits_while_the_service_manager_reads_nothing(tmp_path: Path) -> None:
+    """A manager that stops reading its notify socket: the queue fills within a second of
+    WATCHDOG=1 every 50 ms; the daemon must drop what it cannot send and still stop (a
+    blocking send hung it: SIGTERM was never acted on)."""
+    notify = NotifyListener(tmp_path)
+    proc = start(write_config(tmp_path), notify, WATCHDOG_USEC="100000")
+    try:
+        assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
+        time.sleep(1.5)  # nothing read: 30 watchdogs against a queue of 10
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=5)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        notify.close()
+    out, err = proc.communicate()
+    assert code == 0, err.decode()
+    assert elapsed < 1.0, elapsed
+    assert json_lines(out.decode())[-1]["event"] == "final_status"
+
+
 @pytest.mark.skipif(not socat_available(), reason="socat not installed")
 def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None:
     """Across processes: the last valve command on the wire is neutral, then STOPPING."""

@@ -65,6 +65,14 @@ def start(config: Path, notify: NotifyListener, *extra: str, **env: str) -> subp
     )
 
 
+def signal_and_wait(proc: subprocess.Popen, signum: int) -> tuple[int, float]:
+    """Send ``signum``; the exit code and the seconds the process took to exit (≤ 5)."""
+    t0 = time.monotonic()
+    proc.send_signal(signum)
+    code = proc.wait(timeout=5)
+    return code, time.monotonic() - t0
+
+
 def json_lines(text: str) -> list[dict]:
     out = []
     for line in text.splitlines():
@@ -230,10 +238,7 @@ def test_signal_neutral_final_status_exit_0_within_1s(tmp_path: Path, signum: in
         assert (tmp_path / "ctl.sock").exists()
         assert notify.wait_for("WATCHDOG=1", 2)
         assert notify.wait_for("STATUS=mode=", 3)
-        t0 = time.monotonic()
-        proc.send_signal(signum)
-        code = proc.wait(timeout=5)
-        elapsed = time.monotonic() - t0
+        code, elapsed = signal_and_wait(proc, signum)
         assert notify.wait_for("STOPPING=1", 1.0)
     finally:
         if proc.poll() is None:
@@ -261,10 +266,7 @@ def test_sigterm_exits_while_the_service_manager_reads_nothing(tmp_path: Path) -
     try:
         assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
         time.sleep(1.5)  # nothing read: 30 watchdogs against a queue of 10
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        code = proc.wait(timeout=5)
-        elapsed = time.monotonic() - t0
+        code, elapsed = signal_and_wait(proc, signal.SIGTERM)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -98,9 +98,11 @@ def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
 
 
 class E2EError(Exception):
-    """A frame failed its end-to-end check; ``kind`` is ``"crc"``, ``"counter"`` or ``"length"``."""
+    """A frame failed its end-to-end check: ``kind`` is ``"crc"``, ``"counter"`` or
+    ``"length"``; or a signal lies outside its DBC range: ``"range"`` (CRC and counter good,
+    the value not: a sender's fault or a corruption the CRC missed, unusable either way)."""
 
-    KINDS = ("crc", "counter", "length")
+    KINDS = ("crc", "counter", "length", "range")
 
     def __init__(self, message_name: str, kind: str, detail: str = "") -> None:
         if kind not in self.KINDS:
@@ -150,6 +152,17 @@ class SignalLayout:
     def raw_max(self) -> int:
         return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
 
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        """The raw values the DBC range ``[minimum, maximum]`` encodes to (as the encoders
+        round and saturate), within what the field holds."""
+        lo, hi = self.raw_min, self.raw_max
+        if math.isfinite(self.minimum):
+            lo = max(lo, round((self.minimum - self.offset) / self.scale))
+        if math.isfinite(self.maximum):
+            hi = min(hi, round((self.maximum - self.offset) / self.scale))
+        return lo, hi
+
 
 @dataclass(frozen=True, slots=True)
 class FrameLayout:
@@ -163,8 +176,9 @@ class FrameLayout:
     crc_seed: int  # CRC register after the two data-ID bytes
     #: ``AliveCounter`` then the signal names: the order of decoded value lists
     value_names: tuple[str, ...] = ()
-    #: per signal ``(start, mask, sign bit or 0, 1 << length, scale, offset)`` for unpacking
-    unpack_fields: tuple[tuple[int, int, int, int, float, float], ...] = ()
+    #: per signal ``(start, mask, sign bit or 0, 1 << length, scale, offset, raw_lo,
+    #: raw_hi)`` for unpacking; ``raw_lo..raw_hi`` is what the DBC range encodes to
+    unpack_fields: tuple[tuple[int, int, int, int, float, float, int, int], ...] = ()
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -218,7 +232,15 @@ def _compile(msg: cantools.database.Message) -> FrameLayout:
         crc_seed=seed,
         value_names=(COUNTER_SIGNAL, *(s.name for s in out)),
         unpack_fields=tuple(
-            (s.start, s.mask, s.raw_max + 1 if s.signed else 0, s.mask + 1, s.scale, s.offset)
+            (
+                s.start,
+                s.mask,
+                s.raw_max + 1 if s.signed else 0,
+                s.mask + 1,
+                s.scale,
+                s.offset,
+                *s.raw_range,
+            )
             for s in out
         ),
     )
@@ -251,15 +273,26 @@ def _pack(layout: FrameLayout, values: Mapping[str, float], counter: int, strict
     return bytes(payload)
 
 
-def _unpack_into(fields: tuple, data: bytes | bytearray, out: list) -> None:
-    """``out[0]`` = ``AliveCounter``, ``out[1:]`` = physical values in DBC signal order."""
+def _unpack_into(layout: FrameLayout, data: bytes | bytearray, out: list) -> None:
+    """``out[0]`` = ``AliveCounter``, ``out[1:]`` = physical values in DBC signal order.
+
+    A raw value outside the signal's DBC range (which no encoder here produces: they
+    saturate) raises :class:`E2EError` ``kind="range"``: the frame is not used.
+    """
     word = int.from_bytes(data, "little")
     out[0] = (word >> 8) & 0xF
     i = 1
-    for start, mask, sign, full, scale, offset in fields:
+    for start, mask, sign, full, scale, offset, lo, hi in layout.unpack_fields:
         raw = (word >> start) & mask
         if raw & sign:
             raw -= full
+        if raw < lo or raw > hi:
+            sig = layout.signals[i - 1]
+            raise E2EError(
+                layout.name,
+                "range",
+                f"{sig.name} {raw * scale + offset:g} outside [{sig.minimum:g}, {sig.maximum:g}]",
+            )
         out[i] = raw * scale + offset
         i += 1
 
@@ -267,7 +300,7 @@ def _unpack_into(fields: tuple, data: bytes | bytearray, out: list) -> None:
 def _unpack(layout: FrameLayout, data: bytes | bytearray) -> dict[str, float]:
     """Physical values (and ``AliveCounter``) of a payload already checked for length/CRC."""
     out: list = [0] * len(layout.value_names)
-    _unpack_into(layout.unpack_fields, data, out)
+    _unpack_into(layout, data, out)
     return dict(zip(layout.value_names, out, strict=True))
 
 
@@ -486,10 +519,7 @@ class FrameDecoder:
         self._by_id = {lay.frame_id: lay for lay in layouts}
         self.ids = frozenset(self._by_id)
         self.names = tuple(lay.name for lay in self._by_id.values())
-        self._slots = {
-            fid: (lay, lay.unpack_fields, [0] * len(lay.value_names))
-            for fid, lay in self._by_id.items()
-        }
+        self._slots = {fid: (lay, [0] * len(lay.value_names)) for fid, lay in self._by_id.items()}
 
     def index(self, name: str, signal: str) -> int:
         """Position of ``signal`` of message ``name`` in the list of :meth:`decode_into`."""
@@ -520,10 +550,10 @@ class FrameDecoder:
         slot = self._slots.get(msg.arbitration_id)
         if slot is None:
             return None
-        layout, fields, out = slot
+        layout, out = slot
         data = msg.data
         _check(layout, data)
-        _unpack_into(fields, data, out)
+        _unpack_into(layout, data, out)
         return out
 
 

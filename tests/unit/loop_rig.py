@@ -16,7 +16,7 @@ from typing import Any
 import can
 
 from fincontroller.can.bus import ManagedBus
-from fincontroller.can.codec import LOOP_INPUTS, Codec
+from fincontroller.can.codec import LOOP_INPUTS, Codec, FrameLayout, frame_crc
 from fincontroller.control.fin import FinServo
 from fincontroller.control.registry import build_fin_servo
 from fincontroller.runtime.loop import ControlLoop, FakeClock, Request
@@ -41,6 +41,9 @@ class Script:
     repeat_counter: dict[str, int] = field(default_factory=dict)  # name -> frames to repeat
     # name -> frames of a faulty sender replaying its last two frames' counters alternately
     replay_pair: dict[str, int] = field(default_factory=dict)
+    # name -> (signal, raw value, frames): a frame with a good CRC and counter whose signal
+    # carries that raw value (e.g. beyond the DBC range, which the encoder cannot produce)
+    raw_signal: dict[str, tuple[str, int, int]] = field(default_factory=dict)
     line_pressure_mpa: float = 8.0
     charge_pressure_mpa: float = 1.5
     oil_temperature_c: float = 40.0
@@ -49,6 +52,17 @@ class Script:
     ccu_command_deg: float = 0.0
     ship_speed_kn: float = 0.0
     ccu_reset: int = 0
+
+
+def with_raw_signal(layout: FrameLayout, payload: bytes, signal: str, raw: int) -> bytearray:
+    """``payload`` with ``signal``'s field set to ``raw`` (two's complement if signed) and
+    the CRC re-sealed: a well-formed frame carrying any raw value the field holds."""
+    sl = next(x for x in layout.signals if x.name == signal)
+    word = int.from_bytes(payload, "little") & ~(sl.mask << sl.start)
+    word |= (raw & sl.mask) << sl.start
+    data = bytearray(word.to_bytes(layout.length, "little"))
+    data[0] = frame_crc(layout.frame_id, data)
+    return data
 
 
 class KinematicPlant:
@@ -166,6 +180,10 @@ class Rig:
         elif name in self._replayed:
             del self._replayed[name]
         msg = c.encode(name, sig)
+        raw = self.script.raw_signal.get(name)
+        if raw is not None and raw[2] > 0:
+            self.script.raw_signal[name] = (raw[0], raw[1], raw[2] - 1)
+            msg.data = with_raw_signal(c.layout(name), msg.data, raw[0], raw[1])
         if self.script.corrupt_crc.get(name):
             self.script.corrupt_crc[name] -= 1
             data = bytearray(msg.data)

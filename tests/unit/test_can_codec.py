@@ -24,6 +24,11 @@ from fincontroller.can.codec import (
 )
 from fincontroller.faults import FAULT_BITS, faults_to_mask, mask_to_faults
 
+try:  # tests/ as a package (tests/unit/__init__.py present) or tests/unit on sys.path
+    from tests.unit.loop_rig import with_raw_signal
+except ModuleNotFoundError:
+    from loop_rig import with_raw_signal  # type: ignore[no-redef]
+
 CODEC = Codec()
 NAMES = CODEC.names
 DET = settings(derandomize=True, max_examples=150, deadline=None)
@@ -287,6 +292,61 @@ def test_frame_under_another_id_fails_crc(angle: float) -> None:
     with pytest.raises(E2EError) as err:
         CODEC.decode(_msg(CODEC.frame_id("SwashAngleSensor"), data))
     assert err.value.kind == "crc"
+
+
+def _narrow_signals() -> list[tuple[str, str, int, int]]:
+    """(message, signal, raw just below, raw just above) the DBC range, where the field
+    can hold it: only the sides the field can express."""
+    out = []
+    for name in NAMES:
+        for sl in CODEC.layout(name).signals:
+            lo, hi = sl.raw_range
+            if lo > sl.raw_min:
+                out.append((name, sl.name, lo, lo - 1))
+            if hi < sl.raw_max:
+                out.append((name, sl.name, hi, hi + 1))
+    return out
+
+
+NARROW = _narrow_signals()
+
+
+def test_the_dbc_has_signals_whose_field_exceeds_their_range() -> None:
+    names = {(m, s) for m, s, _, _ in NARROW}
+    assert ("FinAngleSensor", "FinAngle") in names and ("CcuCommand", "ModeRequest") in names
+
+
+@pytest.mark.parametrize(("name", "signal", "edge", "beyond"), NARROW)
+def test_a_value_beyond_the_dbc_range_is_a_range_error(
+    name: str, signal: str, edge: int, beyond: int
+) -> None:
+    """Good CRC and counter, a raw value the field holds but the DBC range excludes (no
+    encoder here produces it: they saturate): rejected by every decode path, with the
+    message named; the raw value at the range's edge decodes."""
+    layout = CODEC.layout(name)
+    values = {s.name: min(max(0, s.minimum), s.maximum) for s in layout.signals}
+    good = CODEC.encode_payload(name, values, 5)
+    at_edge = _msg(layout.frame_id, bytes(with_raw_signal(layout, good, signal, edge)))
+    assert signal in CODEC.decode(at_edge)[1]
+    bad = _msg(layout.frame_id, bytes(with_raw_signal(layout, good, signal, beyond)))
+    dec = CODEC.decoder([name])
+    for decode in (CODEC.decode, dec.decode, dec.decode_into):
+        with pytest.raises(E2EError) as err:
+            decode(bad)
+        assert err.value.kind == "range" and err.value.message_name == name
+        assert signal in str(err.value)
+
+
+@DET
+@given(frame_values())
+def test_every_frame_the_encoder_makes_passes_the_range_check(
+    case: tuple[str, dict[str, float]],
+) -> None:
+    name, values = case
+    fid = CODEC.frame_id(name)
+    CODEC.decode(_msg(fid, CODEC.encode_payload(name, values, 2)))  # no range error
+    far = {k: v * 1e6 + 1e6 for k, v in values.items()}  # saturated by the encoder
+    CODEC.decode(CODEC.encoder(name).pack(*(far[s] for s in CODEC.layout(name).signal_names)))
 
 
 def test_unknown_id_extended_and_remote_frames() -> None:

@@ -139,19 +139,31 @@ def test_sensor_timeout_within_three_cycles(rig: Rig, flag: str, name: str) -> N
         ("SwashAngleSensor", "swash_sensor_e2e", "crc"),
         ("FinAngleSensor", "fin_sensor_e2e", "counter"),
         ("SwashAngleSensor", "swash_sensor_e2e", "counter"),
+        ("FinAngleSensor", "fin_sensor_e2e", "range"),
+        ("SwashAngleSensor", "swash_sensor_e2e", "range"),
     ],
 )
 def test_e2e_failures(rig: Rig, frame: str, name: str, how: str) -> None:
+    """``range``: good CRC and counter, the angle one LSB beyond the DBC's ±60° / ±45°."""
+
+    def inject(frames: int) -> None:
+        if how == "range":
+            signal = "FinAngle" if frame == "FinAngleSensor" else "SwashAngle"
+            raw = rig.node_codec.layout(frame).signals[0].raw_range[1] + 1
+            rig.script.raw_signal[frame] = (signal, raw, frames)
+        else:
+            getattr(rig.script, "corrupt_crc" if how == "crc" else "repeat_counter")[frame] = frames
+
     active_rig(rig, 5.0)
     # one bad frame: a warning, counted, no trip
-    getattr(rig.script, "corrupt_crc" if how == "crc" else "repeat_counter")[frame] = 1
+    inject(1)
     rig.tick(3)
     assert rig.mode is Mode.LOCAL
     assert rig.status()["fault_counts"][name] == 1
     assert name in rig.status()["recent_warnings"]
     assert rig.status()["e2e_errors"] >= 1
     # three in a row: trip
-    getattr(rig.script, "corrupt_crc" if how == "crc" else "repeat_counter")[frame] = 3
+    inject(3)
     trip_and_check(rig, name, 10)
     rig.tick(3)  # good frames again: the cause is gone
     assert rig.request("reset").accepted
@@ -865,6 +877,37 @@ def test_zero_speed_needs_low_speed_and_allows_43() -> None:
     assert r.mode is Mode.ZERO_SPEED
     assert r.status()["command_deg"] == pytest.approx(22.0)
     assert r.status()["limit_deg"] == pytest.approx(22.0)
+    r.close()
+
+
+@pytest.mark.parametrize(
+    ("signal", "beyond"),
+    [("FinAngleCommand", +1), ("FinAngleCommand", -1), ("ModeRequest", +1), ("ShipSpeed", +1)],
+)
+def test_a_ccu_frame_beyond_the_dbc_range_is_counted_and_not_used(signal: str, beyond: int) -> None:
+    """Good CRC and counter, one signal one LSB beyond its DBC range (e.g. 60.002°, mode
+    5, 40.01 kn): the whole frame is dropped and counted; the last good command stays. Go
+    on sending such frames and the CCU times out: the fin parks (before: 65° was taken as
+    the command, mode 5..15 ignored silently, any ship speed up to 655 kn accepted)."""
+    r = ccu_rig()
+    r.script.ccu_command_deg = 10.0
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    sl = next(x for x in r.node_codec.layout("CcuCommand").signals if x.name == signal)
+    raw = sl.raw_range[1] + 1 if beyond > 0 else sl.raw_range[0] - 1
+    before = r.status()["e2e_errors"]
+    r.script.raw_signal["CcuCommand"] = (signal, raw, 1)
+    r.tick(20)
+    s = r.status()
+    assert s["e2e_errors"] == before + 1
+    assert r.mode is Mode.CONVENTIONAL and s["ccu"]["fresh"]
+    assert s["ccu"]["command_deg"] == pytest.approx(10.0, abs=0.01)
+    r.script.raw_signal["CcuCommand"] = (signal, raw, 1000)
+    r.tick(120)
+    s = r.status()
+    assert r.mode is Mode.PARK and s["ccu"]["lost"] == 1
+    assert s["e2e_errors"] >= before + 12
     r.close()
 
 

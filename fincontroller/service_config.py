@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
 import typing
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -235,8 +236,42 @@ def service_config_from(tree: dict[str, Any], overrides: Iterable[str] = ()) -> 
     return cfg
 
 
+IFNAMSIZ = 16  # Linux network interface names: at most 15 bytes and the NUL
+UNIX_PATH_MAX = 108  # sun_path of sockaddr_un: at most 107 bytes and the NUL
+
+
+def _check_names(cfg: ServiceConfig) -> None:
+    """The CAN channel and the operator socket: names the kernel will take."""
+    ch = cfg.can.channel
+    if not ch.strip() or ch != ch.strip():
+        raise ConfigError(f"can.channel: {ch!r} is blank or has surrounding whitespace")
+    if cfg.can.interface == "socketcan":
+        name = ch.encode()
+        if len(name) >= IFNAMSIZ or "/" in ch or any(c.isspace() for c in ch) or ch in (".", ".."):
+            raise ConfigError(
+                f"can.channel: {ch!r} is not a network interface name (socketcan: e.g. can0, "
+                f"at most {IFNAMSIZ - 1} bytes, no '/'; a tty path needs can.interface=serial)"
+            )
+    sock = cfg.service.socket
+    if not sock.startswith("/") or sock != sock.strip():
+        raise ConfigError(
+            f"service.socket: {sock!r} must be an absolute path (the daemon's working "
+            "directory under systemd is /, finctl's default is /run/fincontroller/control.sock)"
+        )
+    n = len(os.fsencode(sock))
+    if n >= UNIX_PATH_MAX:
+        raise ConfigError(
+            f"service.socket: the path is {n} bytes; a Unix socket path takes at most "
+            f"{UNIX_PATH_MAX - 1}"
+        )
+    group = cfg.service.socket_group
+    if group is not None and (not group.strip() or group != group.strip()):
+        raise ConfigError(f"service.socket_group: {group!r} is blank or has surrounding whitespace")
+
+
 def validate(cfg: ServiceConfig) -> None:
     """Cross-field checks that a single field's range cannot express."""
+    _check_names(cfg)
     lp = cfg.loop
     if lp.fin_rate_hz > lp.rate_hz or lp.rate_hz % lp.fin_rate_hz:
         raise ConfigError(

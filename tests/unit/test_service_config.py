@@ -51,6 +51,22 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         ("can: {interface: virtual}\nservice: {socket: /x}\n", [], "can.channel: required"),
         ("can: {interface: virtual, channel: t}\n", [], "service.socket: required"),
         (MINIMAL, ["can.interface=udp_multicast"], "can.interface: expected one of"),
+        # names the kernel would refuse only at start-up, or never (a blank channel)
+        (MINIMAL, ["can.channel=''"], "can.channel: '' is blank"),
+        (MINIMAL, ["can.channel=' can0'"], "can.channel: ' can0' is blank or has surrounding"),
+        (
+            MINIMAL,
+            ["can.interface=socketcan", "can.channel=/dev/ttyUSB0"],
+            "can.channel: '/dev/ttyUSB0' is not a network interface name",
+        ),
+        (
+            MINIMAL,
+            ["can.interface=socketcan", "can.channel=can_bus_of_fin_1"],  # 16 bytes
+            "can.channel: 'can_bus_of_fin_1' is not a network interface name",
+        ),
+        (MINIMAL, ["service.socket=ctl.sock"], "service.socket: 'ctl.sock' must be an absolute"),
+        (MINIMAL, ["service.socket=/" + "s" * 107], "service.socket: the path is 108 bytes"),
+        (MINIMAL, ["service.socket_group=''"], "service.socket_group: '' is blank"),
         (MINIMAL, ["loop.rate_hz=fast"], "loop.rate_hz: expected an integer"),
         (MINIMAL, ["loop.rate_hz=50"], "loop.rate_hz: 50 is outside the range [100, 5000]"),
         (MINIMAL, ["loop.fin_rate_hz=300"], "loop.fin_rate_hz: 300 must divide"),
@@ -107,6 +123,18 @@ def test_errors_name_the_key(tmp_path: Path, text: str, overrides: list[str], ne
     with pytest.raises(ConfigError) as err:
         load_service_config(write(tmp_path, text), overrides)
     assert needle in str(err.value)
+
+
+def test_names_at_the_kernels_limits_are_accepted(tmp_path: Path) -> None:
+    cfg = load_service_config(
+        write(tmp_path, MINIMAL),
+        ["can.interface=socketcan", "can.channel=can_bus_of_fin1", "service.socket=/" + "s" * 106],
+    )
+    assert cfg.can.channel == "can_bus_of_fin1" and len(cfg.service.socket) == 107
+    serial = load_service_config(
+        write(tmp_path, MINIMAL), ["can.interface=serial", "can.channel=/dev/ttyUSB0"]
+    )
+    assert serial.can.channel == "/dev/ttyUSB0"
 
 
 def test_zero_speed_up_to_the_tables_rated_load_is_accepted(tmp_path: Path) -> None:

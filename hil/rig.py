@@ -81,7 +81,7 @@ class HilRig:
             raise ValueError(f"transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
         if transport == "socketcan" and not vcan_available():
             raise RuntimeError("socketcan: no vcan0 here (kernel without vcan); use serial")
-        self.workdir = Path(workdir)
+        self.workdir = Path(workdir).resolve()  # the daemon's socket path must be absolute
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.transport = transport
         self.controller = controller

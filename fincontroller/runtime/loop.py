@@ -520,6 +520,16 @@ class ControlLoop:
         if not self.bus.healthy and self._reconnect_nowait is not None:
             self._reconnect_nowait()  # adopts a bus the worker has reopened; never blocks
         self._receive(now)
+        # An implausible fin sample (beyond the sensor's range, or faster than the fin can
+        # move: supervision's fin_out_of_range, 3 in a row trip) is not fed to the law: it
+        # gets the last plausible one, held, as on a tick without a frame. Judged before the
+        # requests: a bumpless entry to LOCAL starts from the last plausible sample too.
+        fin, swash = self.fin_rad, self.swash_rad
+        fin_fresh = x.fin_new
+        if self.sup.judge_fin_sample(x):
+            self._fin_for_law = fin
+        elif math.isfinite(self._fin_for_law):
+            fin, fin_fresh = self._fin_for_law, False
         if self.requests:
             self._apply_requests(now)
         modes = self.modes
@@ -535,15 +545,6 @@ class ControlLoop:
 
         # command for the mode
         servo = self.servo
-        fin, swash = self.fin_rad, self.swash_rad
-        fin_fresh = x.fin_new
-        # An implausible fin sample (beyond the sensor's range, or faster than the fin can
-        # move: supervision's fin_out_of_range, 3 in a row trip) is not fed to the law: it
-        # gets the last plausible one, held, as on a tick without a frame.
-        if self.sup.judge_fin_sample(x):
-            self._fin_for_law = fin
-        elif math.isfinite(self._fin_for_law):
-            fin, fin_fresh = self._fin_for_law, False
         active = mode in ACTIVE_MODES
         valve = 0.0
         if active:
@@ -858,7 +859,11 @@ class ControlLoop:
             else:
                 d = Decision(False, f"unknown request {req.kind!r}")
             if modes.mode is Mode.LOCAL and was is not Mode.LOCAL:
-                self.setpoint_rad = self.fin_rad  # bumpless: start from where the fin is
+                # bumpless: start from where the fin is, by its last plausible sample (not
+                # this tick's raw one, which may be implausible), within the local limit
+                fin = self._fin_for_law if math.isfinite(self._fin_for_law) else 0.0
+                lim = self._local_limit
+                self.setpoint_rad = lim if fin > lim else (-lim if fin < -lim else fin)
             req.answer(d)
 
     def _command(self, mode: Mode) -> float:

@@ -983,6 +983,36 @@ def test_bumpless_entry_to_local_starts_at_the_fin(rig: Rig) -> None:
     assert rig.loop.setpoint_rad == pytest.approx(7.0 * DEG, abs=0.01)
 
 
+def test_bumpless_entry_to_local_ignores_an_implausible_sample(rig: Rig) -> None:
+    """One CRC-valid but implausible fin frame (0° → 30° in 1 ms) in the tick LOCAL is
+    entered: the set-point starts from the last plausible sample. Before, that frame's 30°
+    became the set-point and the fin was driven there, with no fault left behind."""
+    from fincontroller.runtime.loop import Request
+
+    rig.to_standby()
+    assert rig.request("authority", Authority.LOCAL).accepted
+    rig.tick(200)
+    rig.script.fin_override_deg = 30.0
+    req = rig.loop.submit(Request("mode", Mode.LOCAL))
+    rig.tick()
+    rig.script.fin_override_deg = None
+    assert req.accepted and rig.mode is Mode.LOCAL
+    assert rig.loop.setpoint_rad == pytest.approx(0.0, abs=0.01 * DEG)
+    rig.tick(1000)
+    assert abs(rig.plant.fin) < 0.1 * DEG
+
+
+def test_bumpless_entry_to_local_is_within_the_local_limit() -> None:
+    rig = Rig(["modes.local_limit_deg=30"])
+    rig.to_standby()
+    rig.plant.fin = 35.0 * DEG  # beyond the local limit, inside the travel
+    rig.tick(5)
+    rig.request("authority", Authority.LOCAL)
+    assert rig.request("mode", Mode.LOCAL).accepted
+    assert rig.loop.setpoint_rad == pytest.approx(30.0 * DEG)
+    rig.close()
+
+
 def test_unneeded_frames_are_not_decoded(rig: Rig) -> None:
     rig.to_standby()
     import can

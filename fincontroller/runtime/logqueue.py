@@ -20,7 +20,9 @@ Sink = Callable[[str, dict[str, Any]], None]
 class LogQueue:
     """Bounded event queue: ``put`` from the loop, ``drain``/``start`` on the other side."""
 
-    def __init__(self, maxlen: int = 4096) -> None:
+    def __init__(self, maxlen: int = 4096, output: Any = None) -> None:
+        """``output``: the writer the sink ends in (with a ``failures`` count), if any."""
+        self.output = output
         self._q: collections.deque[tuple[str, dict[str, Any], float]] = collections.deque(
             maxlen=maxlen
         )
@@ -37,8 +39,10 @@ class LogQueue:
 
     @property
     def dropped(self) -> int:
-        """Events lost because the queue was full when they were put."""
-        return self.put_count - self.taken - len(self._q)
+        """Events lost because the queue was full when they were put, plus log lines the
+        output could not write (:class:`~fincontroller.runtime.logoutput.LineWriter`)."""
+        lost = self.put_count - self.taken - len(self._q)
+        return lost + (self.output.failures if self.output is not None else 0)
 
     def drain(self, sink: Sink, *, stamp: bool = False) -> int:
         """Pass every queued event to ``sink``; returns how many.

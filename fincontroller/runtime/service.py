@@ -24,6 +24,7 @@ from typing import Any
 
 import structlog
 
+from fincontroller.runtime.logoutput import LineWriter
 from fincontroller.settings import ConfigError
 
 EXIT_CONFIG = 2
@@ -51,8 +52,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def configure_logging(level: str, fmt: str) -> structlog.typing.FilteringBoundLogger:
-    console = fmt == "console" or (fmt == "auto" and sys.stdout.isatty())
+def configure_logging(
+    level: str, fmt: str, writer: LineWriter
+) -> structlog.typing.FilteringBoundLogger:
+    """structlog to ``writer`` (stdout's lines, never raising): JSON, or the console
+    renderer on a terminal."""
+    try:
+        tty = sys.stdout.isatty()
+    except ValueError:  # stdout closed
+        tty = False
+    console = fmt == "console" or (fmt == "auto" and tty)
     renderer: Any = (
         structlog.dev.ConsoleRenderer() if console else structlog.processors.JSONRenderer()
     )
@@ -63,7 +72,7 @@ def configure_logging(level: str, fmt: str) -> structlog.typing.FilteringBoundLo
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(LEVELS[level]),
-        logger_factory=structlog.PrintLoggerFactory(sys.stdout),
+        logger_factory=lambda *_args: writer,
         cache_logger_on_first_use=False,
     )
     return structlog.get_logger("fincontroller")
@@ -114,17 +123,26 @@ def main(args: argparse.Namespace) -> int:
         print(f"fincontroller: configuration {args.config} is valid")
         return 0
 
-    log = configure_logging(cfg.service.log_level, cfg.service.log_format)
-    return Service(cfg, ccfg, log, servo=servo, codec=codec).run()
+    writer = LineWriter(sys.stdout)
+    log = configure_logging(cfg.service.log_level, cfg.service.log_format, writer)
+    return Service(cfg, ccfg, log, servo=servo, codec=codec, output=writer).run()
 
 
 class Service:
     """Owns the threads and objects of one daemon run."""
 
     def __init__(
-        self, cfg: Any, ccfg: Any, log: Any, *, servo: Any = None, codec: Any = None
+        self,
+        cfg: Any,
+        ccfg: Any,
+        log: Any,
+        *,
+        servo: Any = None,
+        codec: Any = None,
+        output: LineWriter | None = None,
     ) -> None:
         self.cfg = cfg
+        self.output = output  # the log's writer: its lost lines count in log_dropped
         self.ccfg = ccfg
         self.log = log
         self.servo = servo  # built during validation by main(); else built in run()
@@ -155,7 +173,7 @@ class Service:
         except Exception as exc:
             log.error("startup_failed", stage="controller", error=str(exc))
             return EXIT_STARTUP
-        logq = LogQueue()
+        logq = LogQueue(output=self.output)
         logq.start(self._sink)
         bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
         bus.reconnect_in_background()  # from this (non-real-time) thread; bus.close() stops it

@@ -277,6 +277,56 @@ def test_sigterm_exits_while_the_service_manager_reads_nothing(tmp_path: Path) -
     assert json_lines(out.decode())[-1]["event"] == "final_status"
 
 
+def _finctl(sock: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "fincontroller.finctl", "--socket", str(sock), *args]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=30)
+
+
+@pytest.mark.parametrize("reader_gone", ["at_start", "while_running"])
+def test_a_log_output_that_breaks_costs_lines_not_the_daemon(
+    tmp_path: Path, reader_gone: str
+) -> None:
+    """stdout a pipe whose reader goes away (journald stream closed, ``| head`` ended):
+    the daemon keeps controlling, counts the lost lines in ``log_dropped`` and still stops
+    on SIGTERM with exit 0. Before, the first failed write killed the log thread (or the
+    main thread, at start-up: the loop died without its neutral valve frames) and SIGTERM
+    ended in a BrokenPipeError traceback, exit 1."""
+    notify = NotifyListener(tmp_path)
+    r, w = os.pipe()
+    env = {**os.environ, "NOTIFY_SOCKET": notify.path, "PYTHONUNBUFFERED": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "fincontroller.cli",
+        "run",
+        "--config",
+        str(write_config(tmp_path)),
+    ]
+    proc = subprocess.Popen(cmd, stdout=w, stderr=subprocess.PIPE, env=env, cwd=REPO)
+    os.close(w)
+    sock = tmp_path / "ctl.sock"
+    try:
+        if reader_gone == "at_start":
+            os.close(r)
+        assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
+        if reader_gone == "while_running":
+            os.close(r)
+        for authority in ("local", "remote", "local"):  # events for the log thread
+            assert _finctl(sock, "authority", authority).returncode == 0
+        time.sleep(0.3)  # the log thread drains every 50 ms
+        status = json.loads(_finctl(sock, "status", "--json").stdout)
+        assert proc.poll() is None and status["log_dropped"] >= 3, status["log_dropped"]
+        code, elapsed = signal_and_wait(proc, signal.SIGTERM)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        notify.close()
+    err = proc.communicate()[1].decode()
+    assert code == 0 and elapsed < 1.0, (code, elapsed, err)
+    assert "Traceback" not in err, err
+    assert not sock.exists()
+
+
 @pytest.mark.skipif(not socat_available(), reason="socat not installed")
 def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None:
     """Across processes: the last valve command on the wire is neutral, then STOPPING."""

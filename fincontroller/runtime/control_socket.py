@@ -144,39 +144,65 @@ class _Handler(socketserver.StreamRequestHandler):
             self.server.leave()
 
     def _serve(self) -> None:
+        """Answer each line until EOF, an error, or ``timeout`` s without a complete request.
+
+        The idle limit is a deadline from the last answer, not a per-read timeout: a
+        client dripping a byte now and then (never a whole request) is closed too, so
+        ``MAX_CONNECTIONS`` such clients cannot lock the operators out for good.
+        """
+        conn = self.connection
+        buf = bytearray()
         skipping = False  # discarding the rest of an over-long line (already answered)
         last = 0.0
+        deadline = time.monotonic() + self.timeout
         while True:
-            try:
-                line = self.rfile.readline(MAX_LINE + 1)
-            except OSError:
-                return
-            if not line:
-                return
+            nl = buf.find(b"\n")
             if skipping:
-                skipping = not line.endswith(b"\n")
-                continue
-            if len(line) > MAX_LINE:
-                answer = _err(f"request longer than {MAX_LINE} bytes")
-                skipping = not line.endswith(b"\n")  # one answer per line, however long
-            else:
-                try:
-                    doc = json.loads(line)
-                except ValueError as exc:
-                    answer = _err(f"not JSON: {exc}")
-                except RecursionError:
-                    answer = _err("not JSON: nested too deeply")
+                if nl < 0:
+                    buf.clear()
                 else:
-                    answer = self.server.dispatcher.handle(doc)
-            try:
-                self.wfile.write((json.dumps(answer, separators=(",", ":")) + "\n").encode())
-                self.wfile.flush()
-            except OSError:
+                    del buf[: nl + 1]
+                    skipping = False
+                    continue
+            elif nl >= 0 or len(buf) > MAX_LINE:
+                end = nl + 1 if 0 <= nl < MAX_LINE + 1 else MAX_LINE + 1
+                line = bytes(buf[:end])
+                del buf[:end]
+                answer = self._answer(line)
+                skipping = len(line) > MAX_LINE and not line.endswith(b"\n")
+                try:
+                    self.wfile.write((json.dumps(answer, separators=(",", ":")) + "\n").encode())
+                    self.wfile.flush()
+                except OSError:
+                    return
+                now = time.monotonic()
+                if now - last < MIN_REQUEST_INTERVAL_S:
+                    time.sleep(MIN_REQUEST_INTERVAL_S - (now - last))
+                last = time.monotonic()
+                deadline = last + self.timeout
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
                 return
-            now = time.monotonic()
-            if now - last < MIN_REQUEST_INTERVAL_S:
-                time.sleep(MIN_REQUEST_INTERVAL_S - (now - last))
-            last = time.monotonic()
+            try:
+                conn.settimeout(remaining)
+                chunk = conn.recv(MAX_LINE + 1)
+            except OSError:  # the idle deadline (TimeoutError), or the client gone
+                return
+            if not chunk:
+                return
+            buf += chunk
+
+    def _answer(self, line: bytes) -> dict[str, Any]:
+        if len(line) > MAX_LINE:
+            return _err(f"request longer than {MAX_LINE} bytes")  # one answer per line
+        try:
+            doc = json.loads(line)
+        except ValueError as exc:
+            return _err(f"not JSON: {exc}")
+        except RecursionError:
+            return _err("not JSON: nested too deeply")
+        return self.server.dispatcher.handle(doc)
 
 
 class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):

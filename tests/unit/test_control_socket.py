@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -400,6 +401,40 @@ def test_connections_beyond_the_limit_are_refused_and_idle_ones_time_out(
     again.send(json.dumps({"cmd": "status"}).encode() + b"\n")
     assert again.answer()["ok"]
     again.close()
+
+
+def test_a_client_dripping_bytes_is_closed_at_the_idle_deadline(idle_server, monkeypatch) -> None:
+    """The idle limit counts from the last answer. Before, it was a per-read timeout: a
+    byte every 0.2 s (never a whole request) kept a connection for good, and
+    MAX_CONNECTIONS such clients answered every operator with "too many connections"."""
+    _, path = idle_server
+    monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)
+    conns = [Conn(path) for _ in range(control_socket.MAX_CONNECTIONS)]
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.0:  # over three idle limits of dripping
+        for c in conns:
+            with contextlib.suppress(OSError):
+                c.sock.send(b" ")
+        time.sleep(0.1)
+    # still dripping (the last byte 0.1 s ago, inside the limit): an operator gets in
+    operator = Conn(path)
+    operator.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+    assert operator.answer()["ok"]
+    operator.close()
+    for c in conns:
+        assert c.sock.recv(1) == b""  # closed by the server
+        c.close()
+
+
+def test_a_request_resets_the_idle_deadline(idle_server, monkeypatch) -> None:
+    _, path = idle_server
+    monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)
+    c = Conn(path)
+    for _ in range(5):  # 1 s in all, a request every 0.2 s: never idle for 0.3 s
+        c.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+        assert c.answer()["ok"]
+        time.sleep(0.2)
+    c.close()
 
 
 def test_finctl_watch_outlives_the_idle_timeout(idle_server, monkeypatch, capsys) -> None:

@@ -68,6 +68,12 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read configuration: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        line = text_line_of(p.read_bytes(), exc.start)
+        raise ConfigError(
+            f"{p}: line {line}: not UTF-8 (byte 0x{exc.object[exc.start]:02X}); save the file "
+            "as UTF-8"
+        ) from exc
     try:
         data = yaml_load(text)
     except yaml.YAMLError as exc:
@@ -77,6 +83,11 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: top level must be a mapping, got {type(data).__name__}")
     return data
+
+
+def text_line_of(data: bytes, offset: int) -> int:
+    """The 1-based line number of byte ``offset`` in ``data``."""
+    return data.count(b"\n", 0, offset) + 1
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -102,7 +113,7 @@ def set_dotted(tree: dict[str, Any], key: str, value: Any, *, leaf: str | None =
     node: Any = tree
     for i, part in enumerate(parts):
         if not isinstance(node, dict) or part not in node:
-            known = ", ".join(sorted(node)) if isinstance(node, dict) else "(none)"
+            known = ", ".join(sorted(map(str, node))) if isinstance(node, dict) else "(none)"
             where = ".".join(parts[:i]) or "top level"
             raise ConfigError(f"{key}: unknown key {part!r} under {where} (known: {known})")
         if i == len(parts) - 1:
@@ -168,7 +179,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, path: str = "") -
         raise ConfigError(f"{path or 'top level'}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)  # YAML keys need not be strings
     if unknown:
         key = _join(path, str(unknown[0]))
         raise ConfigError(
@@ -231,9 +242,16 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
-        if not math.isfinite(float(value)):
-            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond the float range
+            number = math.inf
+        if not math.isfinite(number):
+            shown = (
+                f"{value!r}" if len(repr(value)) <= 40 else f"a number of {len(str(value))} digits"
+            )
+            raise ConfigError(f"{key}: expected a finite number, got {shown}")
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{key}: expected a string, got {value!r}")

@@ -125,6 +125,30 @@ def test_errors_name_the_key(tmp_path: Path, text: str, overrides: list[str], ne
     assert needle in str(err.value)
 
 
+def test_a_file_that_is_not_utf8_is_named_with_its_line(tmp_path: Path) -> None:
+    """A Latin-1 '°' in a comment: before, a UnicodeDecodeError traceback (exit 1)."""
+    p = tmp_path / "svc.yaml"
+    p.write_bytes(MINIMAL.encode() + "# limit 40 °\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"svc.yaml: line 3: not UTF-8 \(byte 0xB0\)"):
+        load_service_config(p)
+    ctl = tmp_path / "ctl.yaml"
+    ctl.write_bytes("# 30 °\nmpc: {}\n".encode("latin-1"))
+    cfg = load_service_config(write(tmp_path, MINIMAL), [f"controller.config={ctl}"])
+    with pytest.raises(ConfigError, match=r"ctl.yaml: line 1: not UTF-8"):
+        controller_config(cfg)
+
+
+def test_keys_of_mixed_types_and_huge_numbers_are_config_errors(tmp_path: Path) -> None:
+    """Before: a TypeError from sorting int and str keys, an OverflowError from float()."""
+    with pytest.raises(ConfigError, match="1: unknown key"):
+        load_service_config(write(tmp_path, MINIMAL + "1: a\nfoo: b\n"))
+    huge = "1" + "0" * 400
+    with pytest.raises(ConfigError, match="bus_trip_s: expected a finite number, got a number"):
+        load_service_config(write(tmp_path, MINIMAL), [f"supervision.bus_trip_s={huge}"])
+    with pytest.raises(ConfigError, match="unknown key 'x' under top level"):
+        load_service_config(write(tmp_path, MINIMAL + "1: a\n"), ["x.y=1"])
+
+
 def test_names_at_the_kernels_limits_are_accepted(tmp_path: Path) -> None:
     cfg = load_service_config(
         write(tmp_path, MINIMAL),

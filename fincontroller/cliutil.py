@@ -31,11 +31,18 @@ def finite_float(text: str) -> float:
     return value
 
 
+#: the longest duration a command takes (a day): beyond, the clocks' arithmetic overflows
+#: (``finctl watch --interval 1e10`` crashed in ``time.sleep``) and no run is meant
+MAX_SECONDS = 86_400.0
+
+
 def positive_seconds(text: str) -> float:
-    """A finite, positive duration in seconds."""
+    """A finite, positive duration in seconds, at most :data:`MAX_SECONDS`."""
     value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    if not (math.isfinite(value) and 0.0 < value <= MAX_SECONDS):
+        raise argparse.ArgumentTypeError(
+            f"must be a positive number of seconds up to {MAX_SECONDS:g} (a day), got {text}"
+        )
     return value
 
 

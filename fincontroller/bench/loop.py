@@ -26,7 +26,7 @@ from typing import Any
 import can
 
 from fincontroller.bench.host import read_cpu_ticks, steal_fraction
-from fincontroller.cliutil import positive_seconds
+from fincontroller.cliutil import positive_int, positive_seconds
 
 DEG = math.pi / 180.0
 #: supervision relaxed so that scheduler stalls of a shared machine do not latch FAULT or park
@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the fin loop stops running, so its timing is no longer measured)",
     )  # fmt: skip
     p.add_argument(
-        "--alloc", type=int, nargs="?", const=2000, default=None, metavar="TICKS",
+        "--alloc", type=positive_int, nargs="?", const=2000, default=None, metavar="TICKS",
         help="instead: what TICKS (2000) steady-state ticks allocate (tracemalloc, FakeClock)",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import LOOP_INPUTS, Codec, CounterMonitor
 from fincontroller.can.ptypair import SocatPtyPair, socat_available
-from fincontroller.cliutil import exit_on_sigterm
+from fincontroller.cliutil import exit_on_sigterm, positive_int
 
 
 def _time(
@@ -163,7 +163,7 @@ def _ready(bus: ManagedBus) -> bool:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--n", type=int, default=20000, help="calls per operation")
+    parser.add_argument("--n", type=positive_int, default=20000, help="calls per operation")
     parser.add_argument(
         "--serial", action="store_true", help="also time the serial transport over socat"
     )

@@ -88,6 +88,8 @@ def test_watch_refreshes(live: LiveRig) -> None:
         (["watch", "--count", "-1"], "--count: must be 0 or more"),
         (["watch", "--interval", "0"], "--interval: must be a positive number"),
         (["watch", "--interval", "nan"], "--interval: must be a positive number"),
+        # before: drew once, then an OverflowError traceback in time.sleep (exit 1)
+        (["watch", "--interval", "1e10"], "--interval: must be a positive number of seconds up"),
         # before: sent to the daemon, refused there with exit 1 (or sent as NaN, not JSON)
         (["mode", "bogus"], "argument mode: invalid choice: 'bogus'"),
         (["mode", "fault"], "argument mode: invalid choice: 'fault'"),

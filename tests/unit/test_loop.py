@@ -1204,6 +1204,9 @@ def test_bench_step_refuses_a_bad_step_count(
         (["bench", "step", "--set", "mpc.bogus=1"], "mpc.bogus: unknown key"),
         (["bench", "loop", "--seconds", "-1"], "--seconds: must be a positive number"),
         (["bench", "loop", "--seconds", "nan"], "--seconds: must be a positive number"),
+        # before: a StatisticsError traceback; --alloc -5 timed one tick silently
+        (["bench", "can", "--n", "0"], "--n: must be at least 1, got 0"),
+        (["bench", "loop", "--alloc", "-5"], "--alloc: must be at least 1, got -5"),
     ],
 )
 def test_bench_bad_arguments_are_refused_with_exit_2(

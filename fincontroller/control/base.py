@@ -30,7 +30,9 @@ class FinLoopTelemetry:
     qp_fallbacks: int = 0
     qp_failures_in_row: int = 0
     estimator_resets: int = 0  # cumulative: the observer restarted on a non-finite estimate
-    rejected_inputs: int = 0  # cumulative: steps whose inputs were not finite (set-point held)
+    rejected_inputs: int = (
+        0  # cumulative: steps whose inputs were not finite, or no fin angle (held)
+    )
 
 
 @runtime_checkable

@@ -52,6 +52,15 @@ from fincontroller.control.mpc import CondensedMpc, MpcSolver, MpcSpec
 from fincontroller.control.qp import QpSettings, make_backend
 from fincontroller.control.td import FinalApproach, TrackingDifferentiator
 
+#: |fin sample| beyond this is no fin angle (the rocker's y = R·sin α has no meaning past
+#: ±90°): rejected like a non-finite sample. The runtime's plausibility check (±47°) and the
+#: DBC's ±60° come first; this keeps the law itself from taking one absurd but finite
+#: sample, which drove the observer to 1e284 and every later step to the fallback.
+FIN_SAMPLE_BOUND_RAD = 0.5 * math.pi
+#: |x̂1| beyond this is a diverged observer (twice the largest sample it may take): reset
+#: and counted, as a non-finite estimate is
+ESTIMATE_BOUND_RAD = math.pi
+
 
 class EsoMpcLaw:
     """TD → nonlinear ESO → condensed MPC, as a :class:`~fincontroller.control.base.FinAngleLaw`."""
@@ -254,7 +263,7 @@ class EsoMpcLaw:
         if self._observed >= self.observer_substeps - 1:
             return  # not a sub-step of this law (or more ticks than sub-steps): ignored
         self._observed += 1
-        if math.isfinite(fin_angle_rad) and math.isfinite(swash_angle_rad):
+        if abs(fin_angle_rad) <= FIN_SAMPLE_BOUND_RAD and math.isfinite(swash_angle_rad):
             self._observe(fin_angle_rad, swash_angle_rad, fin_fresh)
         else:
             self.eso.predict(self._u_in)
@@ -291,7 +300,7 @@ class EsoMpcLaw:
         if correct:  # a held sample is not corrected on: the prediction stands
             eso.correct(fin_angle_rad)
         if not (
-            math.isfinite(eso.x1)
+            abs(eso.x1) <= ESTIMATE_BOUND_RAD  # False for NaN
             and math.isfinite(eso.x2)
             and math.isfinite(eso.x3)
             and math.isfinite(eso.d)
@@ -319,12 +328,12 @@ class EsoMpcLaw:
         sv = self.solver
         if not (
             math.isfinite(command_rad)
-            and math.isfinite(fin_angle_rad)
+            and abs(fin_angle_rad) <= FIN_SAMPLE_BOUND_RAD  # False for NaN
             and math.isfinite(swash_angle_rad)
         ):
-            # Nothing trustworthy to act on: hold the set-point, count it as a failure (and a
-            # rejected input). The observer's clock still runs: the period's sub-steps are
-            # predicted only.
+            # Nothing trustworthy to act on (a non-finite input, or a fin sample that is no
+            # fin angle): hold the set-point, count it as a failure (and a rejected input).
+            # The observer's clock still runs: the period's sub-steps are predicted only.
             self._predict_unobserved(self.observer_substeps - self._observed)
             sv.fallbacks += 1
             sv.failures_in_row += 1

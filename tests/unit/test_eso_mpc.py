@@ -372,3 +372,61 @@ def test_the_solver_recovers_after_an_absurd_sample(backend: str) -> None:
     setpoints = run(200, math.radians(20.0), 0.0)
     assert law.solver.solves > 0 and law.solver.fallbacks == before
     assert all(math.isfinite(u) for u in setpoints)
+
+
+def _hold_10_deg_with_one_glitch(glitch: float) -> tuple[list[float], object]:
+    """The law on its own nominal model (eq. 17, swashplate lag 10 ms, 0.1 ms integration),
+    holding 10°, given one fin sample ``glitch`` at fin step 40; the fin angles [°]."""
+    from fincontroller.control.eso_mpc import build_eso_mpc, physical_params
+    from fincontroller.control.model import eq17_coefficients
+    from fincontroller.controller_config import load_controller_config
+
+    cfg = load_controller_config()
+    e = eq17_coefficients(physical_params(cfg))
+    law = build_eso_mpc(cfg)
+    x1, x2, x3, sw = math.radians(10.0), 0.0, 0.0, 0.0
+    law.reset(x1, 0.0)
+    subs = law.observer_substeps
+    per = round(law.ts_s / subs / 1e-4)
+    fin = []
+    for k in range(400):
+        sp = law.step(math.radians(10.0), glitch if k == 40 else x1, sw)
+        for j in range(subs):
+            if j:
+                law.observe(x1, sw)
+            for _ in range(per):
+                sw += (sp - sw) * 1e-4 / 0.010
+                dx3 = -e.a3 * x3 - e.a2 * x2 + e.b * sw / math.cos(x1)
+                x1, x2, x3 = x1 + 1e-4 * x2, x2 + 1e-4 * x3, x3 + 1e-4 * dx3
+        fin.append(math.degrees(x1))
+    return fin, law
+
+
+@pytest.mark.parametrize("glitch", [1e3, 1e6, 1e300, -1e20])
+def test_one_absurd_but_finite_fin_sample_is_rejected_not_followed(glitch: float) -> None:
+    """Before: the law took it (only non-finite inputs were refused); the observer went to
+    ~1e284, every later step fell back (158–360 of 360) and the fin swung to ±100–170°,
+    with no estimator reset counted."""
+    fin, law = _hold_10_deg_with_one_glitch(glitch)
+    tel = law.telemetry
+    assert tel.rejected_inputs == 1 and tel.qp_fallbacks == 1  # that step only: held
+    assert max(abs(f - 10.0) for f in fin) < 0.01
+    assert abs(law.eso.x1 - math.radians(10.0)) < 1e-4
+
+
+def test_a_plausible_glitch_is_taken_and_recovered_from() -> None:
+    fin, law = _hold_10_deg_with_one_glitch(1.0)  # 57°: a fin angle, taken
+    assert law.telemetry.rejected_inputs == 0
+    assert abs(fin[-1] - 10.0) < 0.01 and max(fin) < 11.0
+
+
+def test_an_estimate_beyond_any_fin_angle_restarts_the_observer() -> None:
+    from fincontroller.control.eso_mpc import build_eso_mpc
+    from fincontroller.controller_config import load_controller_config
+
+    law = build_eso_mpc(load_controller_config())
+    law.reset(0.1, 0.0)
+    law.step(0.1, 0.1, 0.0)  # a fin step: the base ticks up to the next are observed
+    law.eso.x1 = 1e6  # diverged, but finite: the non-finite check alone missed it
+    law.observe(0.1, 0.0)
+    assert law.telemetry.estimator_resets == 1 and law.eso.x1 == pytest.approx(0.1)

@@ -42,10 +42,13 @@ import scipy.linalg
 def fal(e: float, alpha: float, delta: float) -> float:
     """fal(e, α, δ) of eq. 32: linear e/δ^(1−α) inside |e| ≤ δ, |e|^α·sign(e) outside.
 
-    Continuous at |e| = δ (both branches give δ^α).
+    Continuous at |e| = δ (both branches give δ^α). ``alpha`` must lie in (0, 1] (eq. 32's
+    α_i do) and ``delta`` be finite and positive, else ``ValueError``; a NaN ``e`` gives NaN.
     """
-    if not delta > 0.0:
-        raise ValueError("fal needs delta > 0")
+    if not (0.0 < alpha <= 1.0 and 0.0 < delta < math.inf):
+        raise ValueError(
+            f"fal needs 0 < alpha <= 1 and a finite delta > 0 (got {alpha!r}, {delta!r})"
+        )
     if abs(e) <= delta:
         return e / delta ** (1.0 - alpha)
     return math.copysign(abs(e) ** alpha, e)
@@ -96,8 +99,12 @@ class NonlinearEso:
             raise ValueError("k needs four gains k_o1…k_o4")
         if not 0.75 < gamma <= 1.0:
             raise ValueError("gamma must be in (3/4, 1]")
-        if theta <= 0.0 or lam <= 0.0 or ts <= 0.0:
-            raise ValueError("theta, lambda and ts must be positive")
+        if not all(0.0 < v < math.inf for v in (theta, lam, ts)):
+            raise ValueError(
+                f"theta, lambda and ts must be finite and positive (got {theta!r}, {lam!r}, {ts!r})"
+            )
+        if not all(math.isfinite(v) for v in (*k, a2, a3, b)):
+            raise ValueError("the ESO's gains and model coefficients must be finite")
         self.a2, self.a3, self.b = a2, a3, b
         self.theta, self.gamma, self.lam, self.ts = theta, gamma, lam, ts
         self._k = tuple(float(v) for v in k)
@@ -200,7 +207,18 @@ class NonlinearEso:
         self.d += ts * th * k4 * g4
 
     def update(self, y: float, u: float) -> None:
-        """One step of eq. 30 with measured fin angle ``y`` and applied swashplate ``u``."""
+        """One step of eq. 30 as printed (Euler, every state from the old ones at once) with
+        measured fin angle ``y`` and applied swashplate ``u``.
+
+        Euler only: with ``discretisation="zoh"`` it raises ``ValueError`` (before, it ran
+        the Euler step regardless); the law uses :meth:`predict` + :meth:`correct`, which
+        honour the discretisation.
+        """
+        if self.discretisation != "euler":
+            raise ValueError(
+                "update() is eq. 30 as printed (Euler); with discretisation 'zoh' use "
+                "predict() + correct()"
+            )
         th = self.theta
         big_e = th * th * th * (y - self.x1)
         lam = self.lam

@@ -25,10 +25,13 @@ def fhan(x1: float, x2: float, r0: float, h0: float) -> float:
     ``x1`` is the position error z1 (planned − command), ``x2`` the rate z2, ``r0`` the
     acceleration bound (|u_h| ≤ r0) and ``h0`` the filter step. Written exactly as eq. 21:
     ``sign(y)`` in a2 and ``fsg(a, d)`` (not ``fsg(y, d)``) in the last line.
+
+    ``r0`` and ``h0`` must be finite and positive, and so must d = r0·h0² (it must not
+    underflow to 0): else ``ValueError``. Where a factor fsg(·, d) is 0 its term is dropped
+    rather than multiplied by 0, which is the same for finite values and keeps |u_h| = r0
+    (not NaN) when a huge or infinite error overflows a1. A NaN input gives NaN.
     """
-    if not (r0 > 0.0 and h0 > 0.0):
-        raise ValueError("fhan needs r0 > 0 and h0 > 0 (d = r0·h0² must be positive)")
-    d = r0 * h0 * h0
+    d = _check_fhan_parameters(r0, h0)
     a0 = h0 * x2
     y = x1 + a0
     a1 = math.sqrt(d * (d + 8.0 * abs(y)))
@@ -36,10 +39,22 @@ def fhan(x1: float, x2: float, r0: float, h0: float) -> float:
     a2 = a0 + sy_ * (a1 - d) * 0.5
     # fsg(y, d) = (sign(y + d) − sign(y − d))/2: 1 inside |y| < d, 1/2 on the edge, 0 outside
     sy = 1.0 if -d < y < d else (0.5 if (y == d or y == -d) else 0.0)
-    a = (a0 + y - a2) * sy + a2
+    a = (a0 + y - a2) * sy + a2 if sy else a2
     sa = 1.0 if -d < a < d else (0.5 if (a == d or a == -d) else 0.0)  # fsg(a, d)
     sg = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
-    return -r0 * (a / d - sg) * sa - r0 * sg
+    # sa = 0 with sg = 0 only for a NaN a: the whole expression, NaN
+    return -r0 * (a / d - sg) * sa - r0 * sg if sa or not sg else -r0 * sg
+
+
+def _check_fhan_parameters(r0: float, h0: float) -> float:
+    """d = r0·h0² of eq. 21, or ``ValueError`` unless r0, h0 and d are finite and positive."""
+    d = r0 * h0 * h0
+    if not (0.0 < r0 < math.inf and 0.0 < h0 < math.inf and 0.0 < d < math.inf):
+        raise ValueError(
+            f"fhan needs finite r0 > 0 and h0 > 0 with d = r0·h0² finite and positive "
+            f"(r0 {r0!r}, h0 {h0!r}, d {d!r})"
+        )
+    return d
 
 
 class TrackingDifferentiator:
@@ -62,13 +77,15 @@ class TrackingDifferentiator:
         kinematic: bool = True,
         max_angle_rad: float = math.radians(45.0),
     ) -> None:
-        if r0 <= 0.0 or ts <= 0.0 or rate_limit_rad_s <= 0.0:
-            raise ValueError("r0, ts and the rate limit must be positive")
+        if not all(0.0 < v < math.inf for v in (r0, ts, rate_limit_rad_s)):
+            raise ValueError(
+                f"r0, ts and the rate limit must be finite and positive "
+                f"(got {r0!r}, {ts!r}, {rate_limit_rad_s!r})"
+            )
         self.r0 = r0
         self.ts = ts
         self.h0 = ts if h0 is None else h0
-        if self.h0 <= 0.0:
-            raise ValueError("h0 must be positive")
+        _check_fhan_parameters(r0, self.h0)  # h0 finite, positive; d neither 0 nor inf
         self.rate_limit = rate_limit_rad_s
         self.kinematic = kinematic
         self._cos_floor = math.cos(min(abs(max_angle_rad), math.radians(80.0)))
@@ -160,11 +177,11 @@ class TrackingDifferentiator:
             a2 = a0 + sy_ * (a1 - d) * 0.5
             # fsg(·, d) as in fhan, with −d < y < d written |y| < d and y = ±d as |y| = d
             sy = 1.0 if ay < d else (0.5 if ay == d else 0.0)
-            aa = (a0 + y - a2) * sy + a2
+            aa = (a0 + y - a2) * sy + a2 if sy else a2
             aa_abs = abs(aa)
             sa = 1.0 if aa_abs < d else (0.5 if aa_abs == d else 0.0)
             sg = 1.0 if aa > 0.0 else (-1.0 if aa < 0.0 else 0.0)
-            fh = nr0 * (aa / d - sg) * sa - r0 * sg
+            fh = nr0 * (aa / d - sg) * sa - r0 * sg if sa or not sg else -r0 * sg
             a_next = a + ts * w
             w_next = w + ts * fh
             if kinematic:

@@ -33,6 +33,25 @@ def test_fal_branches_and_oddness():
         fal(1.0, 0.5, 0.0)
 
 
+@pytest.mark.parametrize(
+    ("alpha", "delta"), [(2.0, 1.0), (-1.0, 1e-300), (0.0, 1.0), (math.nan, 1.0), (0.5, math.inf)]
+)
+def test_fal_refuses_exponents_outside_0_1_and_a_delta_that_is_not_finite(alpha, delta):
+    """Before: OverflowError / ZeroDivisionError, or a silent answer (alpha NaN gave e)."""
+    with pytest.raises(ValueError, match="0 < alpha <= 1"):
+        fal(0.5, alpha, delta)
+
+
+def test_fal_nan_in_nan_out():
+    assert math.isnan(fal(math.nan, 0.5, 1.0))
+
+
+def test_eso_refuses_non_finite_settings():
+    for kw in ({"theta": math.nan}, {"lam": math.inf}, {"k": (4.0, math.nan, 4.0, 1.0)}):
+        with pytest.raises(ValueError, match="finite"):
+            make_eso(**kw)
+
+
 def test_exponents():
     assert fal_exponents(0.9) == pytest.approx((0.9, 0.8, 0.7, 0.6))
 
@@ -90,10 +109,17 @@ def u_profile(t):
     return 0.05 * math.sin(3.0 * t) if t < 0.5 else 0.05 * math.sin(1.5)
 
 
-@pytest.mark.parametrize("disc", ["euler", "zoh"])
+def test_update_is_euler_only():
+    """Before, update() ran the Euler step under 'zoh' too, so a zoh case of the test
+    below checked the Euler path twice (the zoh prediction is tested in the law's order:
+    test_predict_correct_order_converges_too)."""
+    with pytest.raises(ValueError, match="predict"):
+        make_eso(discretisation="zoh").update(0.1, 0.0)
+
+
 @pytest.mark.parametrize("gamma", [0.95, 1.0])
-def test_converges_to_constant_disturbance(gamma, disc):
-    eso = make_eso(gamma=gamma, discretisation=disc)
+def test_converges_to_constant_disturbance(gamma):
+    eso = make_eso(gamma=gamma)
     eso.reset(0.1, 0.0)
     d0 = 150.0  # rad/s³, ≈ 2.5° of swashplate equivalent
     err_d, err_x2 = simulate_plant(eso, lambda t: d0, u_profile, 6.0)

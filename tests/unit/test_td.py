@@ -286,3 +286,37 @@ def test_final_approach_refuses_bad_settings():
         FinalApproach(0.01, 0.05, 0.01, end_rad=0.02)
     with pytest.raises(ValueError, match="must be >= 0"):
         FinalApproach(0.01, 0.05, -0.01)
+
+
+@pytest.mark.parametrize(
+    ("x1", "x2", "expected"),
+    [(1e300, 0.0, -10.0), (1e308, 0.0, -10.0), (-1e308, 0.0, 10.0), (math.inf, 0.0, -10.0),
+     (0.0, math.inf, -10.0), (0.0, -math.inf, 10.0)],
+)  # fmt: skip
+def test_fhan_far_beyond_any_range_is_still_full_braking(x1, x2, expected):
+    """Before: d·(d + 8|y|) overflowed, a1 = inf and (−inf)·fsg = NaN, breaking |u| ≤ r0."""
+    assert fhan(x1, x2, 10.0, 0.01) == expected
+
+
+def test_fhan_nan_in_nan_out():
+    assert math.isnan(fhan(math.nan, 0.0, 10.0, 0.01))
+    assert math.isnan(fhan(0.0, math.nan, 10.0, 0.01))
+
+
+@pytest.mark.parametrize(
+    ("r0", "h0"),
+    [(1e-200, 1e-100), (1e300, 1e10), (math.inf, 0.01), (math.nan, 0.01), (10.0, math.nan)],
+)
+def test_fhan_and_the_planner_refuse_a_d_that_is_zero_or_not_finite(r0, h0):
+    """Before: d underflowed to 0 (ZeroDivisionError) or r0 = inf / NaN passed the guard."""
+    with pytest.raises(ValueError, match="d = r0"):
+        fhan(0.1, 0.0, r0, h0)
+    with pytest.raises(ValueError):
+        TrackingDifferentiator(r0, 0.005, 1.0, h0=h0)
+
+
+def test_the_planner_refuses_a_non_finite_rate_limit():
+    """Before: NaN passed (every clamp comparison false: the rate clamp silently off)."""
+    for bad in (math.nan, math.inf, 0.0):
+        with pytest.raises(ValueError, match="finite and positive"):
+            TrackingDifferentiator(14.0, 0.005, bad)

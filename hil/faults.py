@@ -56,6 +56,23 @@ NEEDS_VALUE = {
     "fin_noise", "swash_noise", "fin_delay", "swash_delay", "flood", "garbage", "relief",
     "charge", "pressure_offset", "oil_temperature", "oil_level",
 }  # fmt: skip
+#: the values each fault takes (its unit as in the table above); beyond, the fault is refused
+#: (before: ``fin_delay=-5`` crashed the running node with an IndexError)
+VALUE_RANGES: dict[str, tuple[float, float]] = {
+    "fin_noise": (0.0, 45.0),
+    "swash_noise": (0.0, 45.0),
+    "fin_counter_jump": (0.0, 15.0),  # 0: the default step, 5
+    "swash_counter_jump": (0.0, 15.0),
+    "fin_delay": (0.0, 10_000.0),
+    "swash_delay": (0.0, 10_000.0),
+    "flood": (0.0, 100_000.0),
+    "garbage": (0.0, 100_000.0),
+    "relief": (0.0, 40.0),  # the line pressure signals' range (DBC)
+    "charge": (0.0, 5.0),
+    "pressure_offset": (-40.0, 40.0),
+    "oil_temperature": (-40.0, 150.0),
+    "oil_level": (0.0, 100.0),
+}
 _NUMBER = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"  # no sign: a '+' ends the start time
 _SPEC = re.compile(
     r"^(?P<name>[a-z_]+)(?:=(?P<value>[-+0-9.eE]+))?"
@@ -96,9 +113,20 @@ def parse_fault(text: str) -> FaultSpec:
         dur = float(m["dur"]) if m["dur"] is not None else None
     except ValueError as exc:
         raise ConfigError(f"--fault {text!r}: {exc}") from exc
-    if not (math.isfinite(value) and math.isfinite(at) and at >= 0 and (dur is None or dur >= 0)):
+    if not (math.isfinite(at) and at >= 0 and (dur is None or 0 <= dur < math.inf)):
         raise ConfigError(f"--fault {text!r}: times must be finite and ≥ 0")
-    return FaultSpec(name=name, value=value, at_s=at, duration_s=dur)
+    spec = FaultSpec(name=name, value=value, at_s=at, duration_s=dur)
+    check_fault(spec, f"--fault {text!r}")
+    return spec
+
+
+def check_fault(spec: FaultSpec, where: str) -> None:
+    """``ConfigError`` unless the fault's value lies in :data:`VALUE_RANGES` (finite)."""
+    lo, hi = VALUE_RANGES.get(spec.name, (0.0, 0.0))  # the rest take no value (0)
+    if not (math.isfinite(spec.value) and lo <= spec.value <= hi):
+        if lo == hi:
+            raise ConfigError(f"{where}: {spec.name} takes no value")
+        raise ConfigError(f"{where}: {spec.name} value {spec.value:g} is outside [{lo:g}, {hi:g}]")
 
 
 class ActiveFaults:

@@ -33,7 +33,7 @@ from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import LOOP_INPUTS, Codec, CounterMonitor, E2EError
 from fincontroller.cliutil import fifo_priority
 from fincontroller.settings import ConfigError, apply_overrides, bounded, from_mapping, load_yaml
-from hil.faults import ActiveFaults, FaultSpec, parse_fault
+from hil.faults import ActiveFaults, FaultSpec, check_fault, parse_fault
 from hil.params import TICK_S, load_plant_params
 from hil.plant import FinEhssPlant
 from hil.rtprio import raise_to_fifo
@@ -95,6 +95,8 @@ def load_node_config(
         tree["node"].setdefault(key, getattr(NodeSection(), key))
     tree = apply_overrides(tree, overrides)
     cfg = from_mapping(PlantNodeConfig, tree)
+    for i, spec in enumerate(cfg.faults):
+        check_fault(spec, f"faults[{i}]")
     extra = [parse_fault(f) for f in faults]
     if extra:
         cfg = PlantNodeConfig(cfg.can, cfg.plant, cfg.node, [*cfg.faults, *extra])

@@ -24,7 +24,7 @@ import numpy as np
 
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.can.codec import Codec, E2EError
-from fincontroller.cliutil import fifo_priority
+from fincontroller.cliutil import fifo_priority, positive_seconds
 from fincontroller.settings import apply_overrides, from_mapping
 from hil.rtprio import raise_to_fifo
 from hil.scenarios import Scenario, get_scenario
@@ -93,10 +93,17 @@ class Ccu:
             self.bus.reconnect(time.monotonic())
 
 
-def request_mode(ccu: Ccu, mode: str, sleep: callable, timeout_s: float = 3.0) -> bool:
-    """Request ``mode`` (edge-triggered on the bus) until the controller reports it."""
+def request_mode(
+    ccu: Ccu,
+    mode: str,
+    sleep: callable,
+    timeout_s: float = 3.0,
+    stop: callable = lambda: False,
+) -> bool:
+    """Request ``mode`` (edge-triggered on the bus) until the controller reports it (or
+    ``stop()`` turns true: False then)."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not stop():
         ccu.mode_request = "NO_REQUEST"
         for _ in range(3):
             ccu.cycle()
@@ -107,7 +114,31 @@ def request_mode(ccu: Ccu, mode: str, sleep: callable, timeout_s: float = 3.0) -
             sleep(ccu.period_s)
             if ccu.status_mode == mode:
                 return True
+            if stop():
+                return False
     return False
+
+
+class Cadence:
+    """``wait()`` returns at the next multiple of ``period_s`` from the start: frames keep
+    their DBC cycle on average (a plain sleep after each cycle added the cycle's own time:
+    10.4 ms instead of 10). Far behind (a host stall), it starts afresh from now."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.next = time.monotonic()
+
+    def wait(self, _dt: float = 0.0) -> None:
+        self.next += self.period_s
+        delay = self.next - time.monotonic()
+        if delay > 0.0:
+            time.sleep(delay)
+        elif delay < -self.period_s:
+            self.next = time.monotonic()
+
+
+class ControllerNotReadyError(RuntimeError):
+    """The controller did not get ready for the scenario (never STANDBY, mode refused)."""
 
 
 def run_scenario(
@@ -118,24 +149,31 @@ def run_scenario(
     seed: int = 0,
     stop: callable = lambda: False,
     progress: callable | None = None,
+    ready_timeout_s: float = 10.0,
 ) -> dict[str, np.ndarray]:
     """Play ``sc`` in real time; returns the command trace (monotonic time, rad)."""
     period = ccu.period_s
     ccu.speed_kn = sc.speed_kn
     ccu.command_deg = sc.initial_deg
 
-    def sleep(dt: float) -> None:
-        time.sleep(dt)
-
-    t_wait = time.monotonic() + 10.0
-    while ccu.status_mode not in ("STANDBY", "CONVENTIONAL", "ZERO_SPEED", "PARK") and not stop():
+    sleep = Cadence(period).wait
+    empty = {"t_mono": np.empty(0), "t_s": np.empty(0), "command_rad": np.empty(0)}
+    t_wait = time.monotonic() + ready_timeout_s
+    while ccu.status_mode not in ("STANDBY", "CONVENTIONAL", "ZERO_SPEED", "PARK"):
+        if stop():
+            return empty
         ccu.cycle()
         sleep(period)
         if time.monotonic() > t_wait:
-            raise RuntimeError(f"controller never reached STANDBY (status {ccu.status_mode})")
+            raise ControllerNotReadyError(
+                f"controller never reached STANDBY within {ready_timeout_s:g} s "
+                f"(status {ccu.status_mode})"
+            )
     start_mode = "CONVENTIONAL" if sc.name == "park" else scenario_mode(sc)
-    if not request_mode(ccu, start_mode, sleep):
-        raise RuntimeError(f"controller refused {start_mode} (status {ccu.status_mode})")
+    if not request_mode(ccu, start_mode, sleep, stop=stop):
+        if stop():
+            return empty
+        raise ControllerNotReadyError(f"controller refused {start_mode} (status {ccu.status_mode})")
     # Lead-in: hold the initial angle so that the fin is at rest there at t = 0.
     t_lead = time.monotonic() + lead_in_s
     while time.monotonic() < t_lead and not stop():
@@ -179,6 +217,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--trace", help="write command and controller status here (.npz)")
     p.add_argument(
+        "--ready-timeout", type=positive_seconds, default=10.0, metavar="S",
+        help="give up (exit 1) if the controller is not in STANDBY or a mode within S seconds",
+    )  # fmt: skip
+    p.add_argument(
         "--fifo", type=fifo_priority, default=None, metavar="PRIO",
         help="SCHED_FIFO priority, taken after set-up, before the command stream starts",
     )  # fmt: skip
@@ -206,11 +248,18 @@ def main(args: argparse.Namespace) -> int:
         trace = run_scenario(
             ccu, sc, lead_in_s=args.lead_in, seed=args.seed,
             stop=lambda: stopping["flag"], progress=progress,
+            ready_timeout_s=args.ready_timeout,
         )  # fmt: skip
+    except ControllerNotReadyError as exc:
+        print(f"\nfin-hil ccu: {exc}", file=sys.stderr)
+        return 1
     finally:
         print(file=sys.stderr)
         ccu.bus.close()
     if args.trace:
         status = np.array(ccu.status_log, dtype=float).reshape(-1, 6)
         np.savez_compressed(Path(args.trace), **trace, status=status)
+    if stopping["flag"]:
+        print("fin-hil ccu: interrupted", file=sys.stderr)
+        return 130
     return 0

@@ -1,0 +1,55 @@
+"""The HIL CCU tool (``fin-hil ccu``): clear exits without a controller, on a signal, and
+its frames on their DBC cycle before the scenario starts."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from hil.ccu import Cadence
+
+REPO = Path(__file__).resolve().parents[2]
+CMD = [sys.executable, "-m", "hil.cli", "ccu", "--scenario", "step-0-40"]
+
+
+def test_no_controller_is_exit_1_with_a_message_not_a_traceback() -> None:
+    """Before: a RuntimeError traceback (exit 1) after a fixed 10 s."""
+    t0 = time.monotonic()
+    r = subprocess.run(
+        [*CMD, "--ready-timeout", "0.3"], capture_output=True, text=True, cwd=REPO, timeout=60
+    )
+    assert r.returncode == 1, r.stderr
+    assert "never reached STANDBY within 0.3 s" in r.stderr and "Traceback" not in r.stderr
+    assert time.monotonic() - t0 < 30.0
+
+
+def test_sigint_while_waiting_for_the_controller_exits_130_at_once() -> None:
+    """Before: the wait ended, but the mode requests went on for ~3 s and ended in a
+    RuntimeError traceback (exit 1)."""
+    proc = subprocess.Popen(CMD, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+    try:
+        time.sleep(2.0)  # imports done, waiting for STANDBY
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=10)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = proc.communicate()[1].decode()
+    assert code == 130 and elapsed < 1.0, (code, elapsed, err)
+    assert "interrupted" in err and "Traceback" not in err
+
+
+def test_the_cadence_keeps_the_period_on_average_whatever_each_cycle_costs() -> None:
+    """Before: sleep(period) after each cycle: 10.4 ms instead of 10 ms per CCU frame."""
+    cadence = Cadence(0.01)
+    t0 = time.monotonic()
+    for _ in range(50):
+        time.sleep(0.003)  # the cycle's own work
+        cadence.wait()
+    mean = (time.monotonic() - t0) / 50
+    assert 0.0099 < mean < 0.0125, mean  # a plain sleep would give ≥ 0.013 (generous: a stall)

@@ -93,6 +93,11 @@ def split_frames(buf: bytearray) -> tuple[list[bytes], int]:
     return frames, skipped
 
 
+#: ports of one hub (each a pty and a link); beyond this the kernel's ptys run out
+#: (100 000 failed with ENOSPC after 4 089 links)
+MAX_PORTS = 64
+
+
 class SerialCanHub:
     """The hub; :meth:`start` runs it in a daemon thread, :meth:`stop` ends it."""
 
@@ -102,22 +107,30 @@ class SerialCanHub:
         link_dir: str | os.PathLike[str],
         filters: dict[int, frozenset[int]] | None = None,
     ) -> None:
-        if ports < 2:
-            raise ValueError("a bus needs at least two ports")
+        if not 2 <= ports <= MAX_PORTS:
+            raise ValueError(f"a bus needs 2..{MAX_PORTS} ports, got {ports}")
+        beyond = sorted(p for p in (filters or {}) if not 0 <= p < ports)
+        if beyond:
+            raise ValueError(f"--filter for port {beyond[0]}: the hub has ports 0..{ports - 1}")
         self.link_dir = Path(link_dir)
         self.link_dir.mkdir(parents=True, exist_ok=True)
         self.ports: list[_Port] = []
-        for i in range(ports):
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            path = os.ttyname(slave)
-            os.close(slave)  # nodes open it; until then the master reads EIO
-            os.set_blocking(master, False)
-            link = self.link_dir / f"port{i}"
-            with contextlib.suppress(FileNotFoundError):
-                link.unlink()
-            link.symlink_to(path)
-            self.ports.append(_Port(master, path, link, (filters or {}).get(i)))
+        try:
+            for i in range(ports):
+                master, slave = os.openpty()
+                tty.setraw(slave)
+                path = os.ttyname(slave)
+                os.close(slave)  # nodes open it; until then the master reads EIO
+                os.set_blocking(master, False)
+                link = self.link_dir / f"port{i}"
+                with contextlib.suppress(FileNotFoundError):
+                    link.unlink()
+                port = _Port(master, path, link, (filters or {}).get(i))
+                self.ports.append(port)  # before the link: a failure below removes both
+                link.symlink_to(path)
+        except BaseException:
+            self._release()  # no dangling links to pty numbers the kernel hands out again
+            raise
         self.frames_forwarded = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -135,11 +148,16 @@ class SerialCanHub:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
+        self._release()
+
+    def _release(self) -> None:
+        """Close every port and remove its link (only links to our own ptys)."""
         for p in self.ports:
             with contextlib.suppress(OSError):
                 os.close(p.fd)
             with contextlib.suppress(OSError):
-                p.link.unlink()
+                if os.readlink(p.link) == p.path:
+                    p.link.unlink()
 
     def __enter__(self) -> SerialCanHub:
         return self.start()
@@ -260,19 +278,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_filters(items: list[str]) -> dict[int, frozenset[int]]:
+    """``PORT=ID,ID…`` items → {port: IDs}; ``ValueError`` naming a bad item."""
     out: dict[int, frozenset[int]] = {}
     for item in items:
-        port, _, ids = item.partition("=")
-        out[int(port)] = frozenset(int(x, 0) for x in ids.split(",") if x)
+        port, sep, ids = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError("expected PORT=ID,ID…")
+            key = int(port)
+            frame_ids = frozenset(int(x, 0) for x in ids.split(",") if x)
+        except ValueError as exc:
+            raise ValueError(f"--filter {item!r}: {exc}") from None
+        if any(not 0 <= i <= 0x7FF for i in frame_ids):
+            raise ValueError(f"--filter {item!r}: CAN IDs are 11-bit (0..0x7FF)")
+        out[key] = frame_ids
     return out
 
 
 def main(args: argparse.Namespace) -> int:
-    hub = SerialCanHub(args.ports, args.dir, parse_filters(args.filter))
-    print(" ".join(hub.links), flush=True)
+    try:
+        hub = SerialCanHub(args.ports, args.dir, parse_filters(args.filter))
+    except (ValueError, OSError) as exc:
+        print(f"can-hub: error: {exc}", file=sys.stderr)
+        return 2
     stop: list[int] = []  # a plain flag: Event.set() in a handler can deadlock its wait()
     signal.signal(signal.SIGTERM, lambda signum, _frame: stop.append(signum))
     signal.signal(signal.SIGINT, lambda signum, _frame: stop.append(signum))
+    # the links line tells the rig the hub is up: only once a signal would be acted on
+    # (before, a SIGTERM right after it could find Python's default handler: exit -15)
+    print(" ".join(hub.links), flush=True)
     raise_to_fifo(args.fifo, "can-hub")  # before start(): the hub's thread inherits it
     with hub:
         while not stop:

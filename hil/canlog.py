@@ -13,12 +13,14 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
+from can.io.logger import MESSAGE_WRITERS
 
 from fincontroller.can.bus import BusConfig, ManagedBus
 from fincontroller.cliutil import fifo_priority
-from fincontroller.settings import apply_overrides, from_mapping
+from fincontroller.settings import ConfigError, apply_overrides, from_mapping
 from hil.rtprio import raise_to_fifo
 
 
@@ -46,6 +48,24 @@ def record(bus: ManagedBus, path: str, stop: object) -> int:
     return n
 
 
+def check_log_file(path: str) -> None:
+    """``ConfigError`` unless python-can can write ``path`` (its suffix names the format) in
+    an existing folder: found before the bus is opened, not at the first frame."""
+    suffixes = Path(path).suffixes
+    if suffixes and suffixes[-1].lower() == ".gz":  # python-can compresses e.g. .asc.gz
+        suffixes = suffixes[:-1]
+    suffix = suffixes[-1].lower() if suffixes else ""
+    known = set(MESSAGE_WRITERS)
+    if suffix not in known:
+        raise ConfigError(
+            f"{path}: unknown log format {suffix or '(no suffix)'!r} "
+            f"(one of {', '.join(sorted(known))})"
+        )
+    folder = Path(path).resolve().parent
+    if not folder.is_dir():
+        raise ConfigError(f"{path}: no such folder {folder}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.canlog", description=__doc__)
     p.add_argument("outfile")
@@ -53,15 +73,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fifo", type=fifo_priority, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority, taken after set-up")  # fmt: skip
     args = p.parse_args(argv)
-    tree = apply_overrides({"can": {"interface": "virtual", "channel": "fin0"}}, args.set)
-    cfg = from_mapping(LogConfig, tree)
-    bus = ManagedBus(cfg.can)
+    try:
+        tree = apply_overrides({"can": {"interface": "virtual", "channel": "fin0"}}, args.set)
+        cfg = from_mapping(LogConfig, tree)
+        check_log_file(args.outfile)
+    except ConfigError as exc:
+        print(f"hil.canlog: error: {exc}", file=sys.stderr)
+        return 2
+    bus = ManagedBus(cfg.can, proven_by="receive")  # it never sends
     flag = {"stop": False}
     signal.signal(signal.SIGTERM, lambda *_: flag.__setitem__("stop", True))
     signal.signal(signal.SIGINT, lambda *_: flag.__setitem__("stop", True))
     raise_to_fifo(args.fifo, "hil.canlog")  # after the imports and the bus (hil/rtprio.py)
-    n = record(bus, args.outfile, lambda: flag["stop"])
-    bus.close()
+    try:
+        n = record(bus, args.outfile, lambda: flag["stop"])
+    finally:
+        bus.close()
     print(f"hil.canlog: {n} frames to {args.outfile}", file=sys.stderr)
     return 0
 

@@ -10,7 +10,8 @@ a vanished bus (device gone, ``OSError``, hang-up, or ``max_consecutive_errors``
 in a row, or failed receives in a row: each direction counts its own streak) turns
 ``healthy`` False and closes the underlying bus, and :meth:`ManagedBus.reconnect` reopens it
 with exponential backoff measured on the *caller's* clock — nothing here sleeps. A reopened
-bus is *proven* once a frame has been sent on it; one that goes down again before that
+bus is *proven* once a frame has been sent on it (or, for an owner that only listens,
+``proven_by="receive"``, received); one that goes down again before that
 counts as a failed open (the backoff grows, the next attempt waits for it), so a device that
 opens but cannot send is not reopened every tick. The runtime maps a bus that is not
 ``healthy`` or not yet ``proven`` to the ``bus`` fault.
@@ -199,7 +200,14 @@ class ManagedBus:
         codec: Codec | None = None,
         opener: Callable[[BusConfig], can.BusABC] | None = None,
         open_now: bool = True,
+        proven_by: str = "send",
     ) -> None:
+        """``proven_by``: what proves a reopened bus (and resets the backoff): ``"send"``,
+        a frame sent (the loop's default); ``"receive"``, a frame received, for an owner
+        that never sends (a logger: before, its backoff grew with every drop, to 2 s)."""
+        if proven_by not in ("send", "receive"):
+            raise ValueError(f"proven_by: 'send' or 'receive', got {proven_by!r}")
+        self._proven_by_receive = proven_by == "receive"
         self.cfg = cfg
         self.ids = filter_ids(cfg, receive, codec)
         self._receive = tuple(receive) if receive is not None else None
@@ -404,6 +412,9 @@ class ManagedBus:
             self.recv_errors += 1
             self.error_count += 1
             return None, True
+        if not self.proven and self._proven_by_receive:
+            self.proven = True
+            self._backoff_s = self.cfg.reconnect_initial_s
         if self.ids is not None and msg.arbitration_id not in self.ids:
             self.frames_filtered += 1
             return None, True

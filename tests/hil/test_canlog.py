@@ -71,3 +71,23 @@ def test_recorded_log_decodes_with_the_dbc(tmp_path, suffix):
     assert angles == sorted(angles)  # in order
     assert len(currents) >= confirmed_valves
     assert currents == pytest.approx([-2.5] * len(currents), abs=0.001)
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["x.zzz"], "unknown log format '.zzz'"),
+        (["/nonexistent/dir/x.asc"], "no such folder"),
+        (["x.asc", "--set", "can.interface=bogus"], "can.interface: expected one of"),
+        (["x.asc", "--set", "foo"], "override 'foo': expected KEY=VALUE"),
+    ],
+)
+def test_bad_logger_arguments_are_exit_2_before_the_bus_is_opened(argv, needle, tmp_path, capsys):
+    """Before: ValueError / FileNotFoundError / ConfigError tracebacks (exit 1), the bad
+    suffix found only at the first frame, and the bus left open."""
+    from hil.canlog import main
+
+    argv = [str(tmp_path / a) if a.startswith("x.") else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err

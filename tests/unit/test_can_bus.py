@@ -282,6 +282,51 @@ def test_a_reopened_bus_is_proven_by_a_send_and_an_unproven_drop_backs_off() -> 
     assert bus.reconnect(10.6)  # a proven bus that vanishes is reopened at once, as before
 
 
+class _ListeningBus(_ScriptedBus):
+    """A scripted bus that delivers the frames in ``incoming``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.incoming: list[can.Message] = []
+
+    def _recv_internal(self, timeout):
+        if self.incoming:
+            return self.incoming.pop(0), False
+        return super()._recv_internal(timeout)
+
+
+def test_a_listener_is_proven_by_a_received_frame_so_its_backoff_resets() -> None:
+    """A logger never sends. Before, its reopened bus was never proven, so every drop
+    counted as a failed open and the backoff doubled each time, to 2 s: five hub restarts
+    left gaps of 0.11, 0.22, 0.41, 0.80 and 1.59 s in the log."""
+    codec = Codec()
+    opened: list[_ListeningBus] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        opened.append(_ListeningBus())
+        return opened[-1]
+
+    cfg = BusConfig(reconnect_initial_s=0.1, reconnect_max_s=2.0)
+
+    def drop_reopen_receive(bus: ManagedBus, t: float) -> bool:
+        bus._error(OSError(errno.EIO, "Input/output error"))
+        if not bus.reconnect(t):
+            return False
+        opened[-1].incoming.append(_fin(codec, 1.0))
+        assert len(bus.drain(5)) == 1
+        return True
+
+    listener = ManagedBus(cfg, opener=opener, proven_by="receive")
+    for _ in range(3):  # each reopened bus proven by its frame: reopened at once each time
+        assert drop_reopen_receive(listener, 10.0) and listener.proven
+    sender = ManagedBus(cfg, opener=opener)  # proven by a send only
+    assert drop_reopen_receive(sender, 10.0) and not sender.proven  # the first drop: at once
+    assert not drop_reopen_receive(sender, 10.0)  # unproven: a failed open, backing off
+    assert sender.next_attempt_s == pytest.approx(10.1)
+    with pytest.raises(ValueError, match="proven_by"):
+        ManagedBus(cfg, opener=opener, proven_by="both")
+
+
 def test_background_reconnect_keeps_the_backoff_and_the_owner_only_adopts() -> None:
     """The worker's part (work) opens with the backoff; the owner's poll never opens."""
     codec = Codec()

@@ -129,3 +129,50 @@ def test_the_hub_process_exits_0_on_sigterm_and_sigint(tmp_path: Path) -> None:
                 proc.kill()
             proc.communicate()
         assert code == 0 and elapsed < 1.0, (signum, code, elapsed)
+
+
+def _hub_main(argv: list[str]) -> int:
+    import argparse
+
+    from hil.canhub import add_arguments, main
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return main(parser.parse_args(argv))
+
+
+def test_bad_hub_arguments_are_exit_2_with_a_message(tmp_path: Path, capsys) -> None:
+    """Before: ValueError / FileNotFoundError tracebacks (exit 1), and a filter for a port
+    the hub does not have was ignored silently."""
+    d = str(tmp_path / "links")
+    for argv, needle in (
+        (["--ports", "1", "--dir", d], "a bus needs 2..64 ports, got 1"),
+        (["--ports", "2", "--dir", d, "--filter", "x"], "--filter 'x': expected PORT=ID"),
+        (["--ports", "2", "--dir", d, "--filter", "1=zz"], "--filter '1=zz': invalid literal"),
+        (["--ports", "2", "--dir", d, "--filter", "7=0x10"], "port 7: the hub has ports 0..1"),
+        (["--ports", "2", "--dir", d, "--filter", "1=0x800"], "CAN IDs are 11-bit"),
+        (["--ports", "2", "--dir", "/proc/no-such-dir"], "No such file or directory"),
+    ):
+        assert _hub_main(argv) == 2, argv
+        assert needle in capsys.readouterr().err, argv
+    assert not os.path.exists(d) or not os.listdir(d)
+
+
+def test_a_hub_that_fails_half_way_removes_the_links_it_made(tmp_path: Path, monkeypatch) -> None:
+    """Before: 4 089 dangling links were left (ENOSPC on openpty), pointing at pty numbers
+    the kernel hands out again: a node opening one would get someone else's terminal."""
+    import pytest
+
+    real_openpty = os.openpty
+    calls = {"n": 0}
+
+    def openpty():
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(28, "No space left on device")
+        return real_openpty()
+
+    monkeypatch.setattr(os, "openpty", openpty)
+    with pytest.raises(OSError):
+        SerialCanHub(4, tmp_path)
+    assert os.listdir(tmp_path) == []

@@ -102,6 +102,9 @@ def load_node_config(
         cfg = PlantNodeConfig(cfg.can, cfg.plant, cfg.node, [*cfg.faults, *extra])
     # refuse a bad plant override (also one that does not fit TICK_S) before touching the bus
     load_plant_params(cfg.plant, tick_s=TICK_S)
+    if cfg.node.trace and not Path(cfg.node.trace).resolve().parent.is_dir():
+        # found now, not after the whole run (before: a FileNotFoundError at exit)
+        raise ConfigError(f"node.trace: no such folder for {cfg.node.trace}")
     return cfg
 
 
@@ -445,8 +448,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         node.run(lambda: stopping["flag"])
     finally:
-        if cfg.node.trace:
-            node.write_trace(cfg.node.trace)
         node.bus.close()
         print(f"fin-hil plant: stopped after {node.t_s:.3f} s {node.counts}", file=sys.stderr)
+        if cfg.node.trace:
+            node.write_trace(cfg.node.trace)
     return 0

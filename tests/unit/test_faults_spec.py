@@ -55,3 +55,12 @@ def test_a_config_files_fault_with_a_bad_value_is_refused(tmp_path) -> None:
     p.write_text("faults:\n  - {name: swash_delay, value: -3}\n")
     with pytest.raises(ConfigError, match=r"faults\[0\]: swash_delay value -3 is outside"):
         load_node_config(p)
+
+
+def test_a_trace_path_in_a_missing_folder_is_refused_before_the_run(tmp_path) -> None:
+    """Before: found at exit, after the whole run, as a FileNotFoundError (bus left open)."""
+    from hil.node import load_node_config
+
+    with pytest.raises(ConfigError, match=r"node\.trace: no such folder"):
+        load_node_config(None, [f"node.trace={tmp_path / 'missing' / 'p.npz'}"])
+    assert load_node_config(None, [f"node.trace={tmp_path / 'p.npz'}"]).node.trace

@@ -6,8 +6,9 @@
 # The default transport is python-can `virtual` (in-process): nothing else is on that bus,
 # so after the 1 s start-up grace the daemon latches FAULT (sensor timeouts) — enough to
 # try finctl, modes, refusals and faults. To run against the plant in another process,
-# use the serial transport over a socat pty pair (docs/operator.md, "Development"):
-#   fincontroller run --config deploy/dev.yaml --set can.interface=serial --set can.channel=/tmp/fin-a
+# use the serial transport on a port of the pty hub (docs/operator.md, "Development":
+# `python -m hil.canhub --ports 3 --dir /tmp/fin-can`, the plant on port0):
+#   fincontroller run --config deploy/dev.yaml --set can.interface=serial --set can.channel=/tmp/fin-can/port1
 can:
   interface: virtual
   channel: fin-dev

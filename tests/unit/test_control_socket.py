@@ -411,18 +411,22 @@ def test_a_client_dripping_bytes_is_closed_at_the_idle_deadline(idle_server, mon
     monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)
     conns = [Conn(path) for _ in range(control_socket.MAX_CONNECTIONS)]
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 1.0:  # over three idle limits of dripping
-        for c in conns:
+    answers = []
+    while time.monotonic() - t0 < 3.0 and not any(a.get("ok") for a in answers):
+        for c in conns:  # a byte every 0.1 s, inside the (test's) 0.3 s limit
             with contextlib.suppress(OSError):
                 c.sock.send(b" ")
         time.sleep(0.1)
-    # still dripping (the last byte 0.1 s ago, inside the limit): an operator gets in
-    operator = Conn(path)
-    operator.send(json.dumps({"cmd": "status"}).encode() + b"\n")
-    assert operator.answer()["ok"]
-    operator.close()
+        if time.monotonic() - t0 > 0.6:  # two idle limits on: an operator tries to get in
+            operator = Conn(path)
+            operator.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+            answers.append(operator.answer())
+            operator.close()
+    assert answers and answers[-1]["ok"], answers  # old code: "too many connections" for 3 s
     for c in conns:
-        assert c.sock.recv(1) == b""  # closed by the server
+        # closed by the server: EOF, or a reset if it closed with our bytes unread
+        with contextlib.suppress(ConnectionResetError):
+            assert c.sock.recv(1) == b""
         c.close()
 
 

@@ -660,9 +660,11 @@ class ControlLoop:
 
         Trustworthy: a finite sample newer than the sensor timeout (judged here from the
         sample's own time, so it holds even in a tick that raised before supervision ran),
-        no timeout and no E2E trip latched by the supervisor. Nothing else: the PD to 0° needs
-        only that sample and its own state (reset when it starts), so a trip of the fin law
-        (``non_finite``) still gets the PD output in its very tick.
+        no timeout and no E2E trip in force (the sensor's frames failing now; once they are
+        good again the PD drives on them, while the trip stays latched for the reset).
+        Nothing else: the PD to 0° needs only that sample and its own state (reset when it
+        starts), so a trip of the fin law (``non_finite``) still gets the PD output in its
+        very tick.
         """
         if self._safe_swash and mode is not Mode.INIT:
             sup = self.sup

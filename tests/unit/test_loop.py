@@ -1041,9 +1041,11 @@ def test_shutdown_sends_neutral(rig: Rig) -> None:
     rig.tick(100)
     rig.flush()
     assert rig.valve[-1][0] == 1
+    before = len(rig.valve)
     rig.loop.shutdown()
     rig.flush()
-    assert rig.valve[-1] == (0, 0.0)
+    # three neutral frames, so that one lost frame cannot leave the valve energised
+    assert rig.valve[before:] == [(0, 0.0)] * 3
     rig.loop.log.drain(lambda e, f: rig.events.append((e, f)))
     last = rig.events[-1]
     assert last[0] == "loop_stopped" and last[1]["valve_current_a"] == 0.0
@@ -1168,6 +1170,32 @@ def test_swash_zero_the_trip_tick_already_drives_the_swashplate_to_zero(cause: s
     law.output, law.failures, law.telemetry.planned_reference_rad = 0.0, 0, 0.0
     r.tick(300)
     assert abs(r.plant.swash) < 0.2 * DEG and r.mode is Mode.FAULT
+    r.close()
+
+
+def test_swash_zero_is_neutral_while_the_swashplate_sensor_fails_e2e() -> None:
+    """The safe state drives the swashplate by its sensor, so not while that sensor's
+    frames fail E2E. With a sensor timeout longer than three bad frames (HIL's relaxed
+    timeouts) the last good sample is still fresh at the E2E trip: only the E2E check
+    keeps the PD from driving on it. Once good frames are back it drives again (the trip
+    stays latched)."""
+    overrides = ["supervision.safe_state=swash_zero", "supervision.sensor_timeout_cycles=50"]
+    base = Rig(overrides)
+    ccfg = controller_config(base.cfg)
+    base.close()
+    r = Rig(overrides, servo=FinServo(StubLaw(ccfg.fin_loop_period_s), swash_pd_from_config(ccfg)))
+    active_rig(r)
+    r.plant.swash = 5.0 * DEG
+    r.tick(2)
+    r.script.corrupt_crc["SwashAngleSensor"] = 30
+    n = r.until(lambda: r.mode is Mode.FAULT, 10)
+    r.tick(20)  # still failing
+    r.flush()
+    assert "swash_sensor_e2e" in r.status()["faults"] and n <= 4
+    assert all(v == (0, 0.0) for v in r.valve[-21:]), r.valve[-21:]
+    r.tick(20)  # good frames again: the PD drives the swashplate towards zero
+    r.flush()
+    assert r.mode is Mode.FAULT and r.valve[-1][0] == 1
     r.close()
 
 

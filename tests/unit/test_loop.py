@@ -766,6 +766,28 @@ def test_overrun_streak(rig: Rig) -> None:
     assert rig.request("reset").accepted
 
 
+def test_missed_ticks_and_late_fin_steps_are_counted() -> None:
+    """A wake-up 3.5 ms late misses the two deadlines it slept through (counted, skipped,
+    not run late); wake-ups 6 ms late make fin steps end beyond their 5 ms period. Before,
+    no test read either counter (removing the increments passed)."""
+    r = Rig(["supervision.overrun_trip_streak=1000"])
+    active_rig(r, 5.0)
+    before = r.status()["loop"]
+    r.clock.lag_ns = 3_500_000
+    r.tick(1)
+    r.clock.lag_ns = 0
+    r.tick(2)
+    mid = r.status()["loop"]
+    assert mid["missed_ticks"] - before["missed_ticks"] == 2
+    assert mid["fin_deadline_misses"] == before["fin_deadline_misses"] == 0
+    r.clock.lag_ns = 6_000_000
+    r.tick(10)  # at least one fin step among them
+    r.clock.lag_ns = 0
+    r.tick(2)
+    assert r.status()["loop"]["fin_deadline_misses"] >= 1
+    r.close()
+
+
 def test_every_fault_name_is_covered_above() -> None:
     """Every fault is tripped by a test of this module through ``trip_and_check`` (named in
     the call, or in the parametrize list of a test that calls it), except ``internal``,

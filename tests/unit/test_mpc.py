@@ -163,6 +163,36 @@ def test_fallback_taken_and_counted_on_forced_failure(mode):
     mpc.update(np.zeros(nx), np.zeros(n * nx), 0.0, 0.0)
     assert sv.solve() and sv.skipped
     assert sv.failures_in_row == 0 and sv.fallbacks == 3
+    # and so does a constrained step the solver answers (before, only a skipped one was
+    # tested: scattered fallbacks between good solves could add up to a false solver trip)
+    sv.backend = BrokenBackend(mode)
+    mpc.update(np.zeros(nx), xref, 0.0, 0.0)
+    assert sv.solve() is False and sv.failures_in_row == 1
+    sv.backend = make_backend_for("daqp", mpc)
+    mpc.update(np.zeros(nx), xref, 0.0, 0.0)
+    assert sv.solve() and not sv.skipped
+    assert sv.failures_in_row == 0 and sv.fallbacks == 4
+
+
+@pytest.mark.parametrize("backend", ["proxqp", "daqp"])
+def test_a_real_solver_at_its_iteration_cap_is_a_counted_fallback(backend):
+    """The iteration cap is the 'over-budget' case: with max_iter 1 on a problem whose
+    constraints bind, the solver reports no optimum and the clipped unconstrained move is
+    used, counted. (Before, only a stub backend took this path: a backend that reported
+    success regardless passed every test.)"""
+    _model, mpc = make()
+    n, nx = mpc.n, mpc.nx
+    xref = np.zeros(n * nx)
+    xref.reshape(n, nx)[:, 3] = 0.7
+    mpc.update(np.zeros(nx), xref, 0.0, 0.0)
+    capped = QpSettings(max_iter=1, max_iter_in=1)
+    lo, hi = (b.copy() for b in mpc.bounds())
+    be = make_backend(backend, mpc.H, mpc.T, mpc.g, lo, hi, capped)
+    assert be.solve(mpc.g, lo, hi) is False  # the status, not only the residual check
+    sv = MpcSolver(mpc, make_backend(backend, mpc.H, mpc.T, mpc.g, lo, hi, capped))
+    assert sv.solve() is False and sv.last_fallback and not sv.skipped
+    assert sv.fallbacks == 1 and sv.failures_in_row == 1
+    np.testing.assert_array_equal(sv.eta, sv.eta_unc)
 
 
 def test_terminal_weight_refuses_a_radius_of_one_to_rounding():

@@ -49,9 +49,16 @@ def test_status_text(live: LiveRig) -> None:
     assert code == 0 and "STANDBY" in out and "lateness p99" in out
 
 
+def status_of(live: LiveRig) -> dict:
+    return json.loads(run(live.path, "status", "--json")[1])
+
+
 def test_local_operation_sequence(live: LiveRig) -> None:
+    before = status_of(live)
     code, _, err = run(live.path, "mode", "local")
     assert code == 1 and "refused" in err and "REMOTE" in err
+    after = status_of(live)  # refused: nothing changed
+    assert (after["mode"], after["authority"]) == (before["mode"], before["authority"])
     assert run(live.path, "authority", "local")[0] == 0
     code, out, _ = run(live.path, "mode", "local")
     assert code == 0 and "mode LOCAL" in out
@@ -60,6 +67,11 @@ def test_local_operation_sequence(live: LiveRig) -> None:
     assert s["command_deg"] == pytest.approx(8.5)
     code, _, err = run(live.path, "setpoint", "60")
     assert code == 1 and "limit" in err
+    s = status_of(live)  # refused: the set-point is still 8.5°
+    assert s["command_deg"] == pytest.approx(8.5) and s["setpoint_deg"] == pytest.approx(8.5)
+    code, _, err = run(live.path, "authority", "remote")  # refused while in LOCAL mode
+    assert code == 1 and "refused" in err
+    assert status_of(live)["authority"] == "LOCAL"
     assert run(live.path, "mode", "park")[0] == 0
     with pytest.raises(SystemExit) as exc:  # bad usage: refused by finctl itself (exit 2)
         run(live.path, "mode", "hover")

@@ -677,15 +677,18 @@ def test_non_finite_output() -> None:
     r.close()
 
 
-def test_non_finite_planned_reference_trips_and_never_kills_the_loop() -> None:
-    """A NaN in the law's telemetry is a non_finite trip, not a crash in the status frame."""
+@pytest.mark.parametrize("field", ["planned_reference_rad", "disturbance_estimate"])
+def test_non_finite_telemetry_trips_and_never_kills_the_loop(field: str) -> None:
+    """A NaN in the law's telemetry is a non_finite trip, not a crash in the status frame.
+    (The disturbance estimate goes out in ControllerDiagnostics; before, only the planned
+    reference was tested: dropping the estimate's check passed.)"""
     r, law = stub_rig()
     active_rig(r)
-    law.telemetry.planned_reference_rad = math.nan  # the output itself stays finite
+    setattr(law.telemetry, field, math.nan)  # the output itself stays finite
     trip_and_check(r, "non_finite", 10)
     r.tick(200)  # status frames keep going out (they used to raise on the NaN)
     assert r.mode is Mode.FAULT
-    law.telemetry.planned_reference_rad = 0.0
+    setattr(law.telemetry, field, 0.0)
     assert r.request("reset").accepted
     r.close()
 

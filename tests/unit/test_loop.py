@@ -242,6 +242,31 @@ def test_heartbeat_keeps_its_dbc_cycle_at_any_loop_rate(rate_hz: int, fin_rate_h
         r.close()
 
 
+def test_heartbeat_node_state_follows_mode_and_warnings(rig: Rig) -> None:
+    """BOOT in INIT, OPERATIONAL when healthy, DEGRADED while a warning is present, FAULT
+    when latched (before, no test read DEGRADED: reporting OPERATIONAL instead passed)."""
+
+    def node_state(ticks: int = 120) -> int:
+        state = -1
+        for _ in range(ticks):
+            rig.tick()
+            while (msg := rig.node.recv(timeout=0)) is not None:
+                name, sig = rig.node_codec.decode(msg)
+                if name == "ControllerHeartbeat":
+                    state = int(sig["NodeState"])
+        return state
+
+    names = rig.node_codec.choices("ControllerHeartbeat", "NodeState")
+    rig.script.send_hpu = False
+    assert names[node_state()] == "BOOT" and rig.mode is Mode.INIT  # waits for the HPU
+    rig.script.send_hpu = True
+    assert names[node_state()] == "OPERATIONAL"
+    rig.script.oil_temperature_c = 65.0  # above the 60 °C warning, below the 70 °C trip
+    assert names[node_state()] == "DEGRADED" and rig.mode is Mode.STANDBY
+    rig.script.oil_temperature_c = 75.0
+    assert names[node_state()] == "FAULT" and rig.mode is Mode.FAULT
+
+
 def test_over_travel(rig: Rig) -> None:
     active_rig(rig)
     rig.script.fin_override_deg = 44.5

@@ -82,6 +82,39 @@ def test_fallback_count_stays_cumulative_across_a_reset(cfg):
     assert law.telemetry.qp_fallbacks == 3 and law.telemetry.qp_failures_in_row == 0
 
 
+class _FailingBackend:
+    """A solver that never reports an optimum (the iteration cap, every step)."""
+
+    name = "failing"
+
+    def __init__(self, n: int) -> None:
+        self.x = np.zeros(n)
+        self.iterations = 200
+
+    def solve(self, g, lo, hi) -> bool:
+        return False
+
+
+def test_the_fallback_move_is_clipped_to_the_swashplate_limits(cfg):
+    """On every fallback the law applies the unconstrained move clipped to the increment
+    and magnitude limits (eq. 37, 38). Before, no test forced a fallback inside the law:
+    dropping either clip passed. A 40° step asks for far more than either limit allows."""
+    law = build_eso_mpc(cfg)
+    law.solver.backend = _FailingBackend(law.mpc.n)
+    spec = law.mpc.spec
+    law.reset(0.0, 0.0)
+    u_prev, moves = 0.0, []
+    for _ in range(60):  # a fin that does not move (stuck): the law asks for ever more
+        u = law.step(math.radians(40.0), 0.0, u_prev)
+        moves.append((u, u - u_prev))
+        u_prev = u
+    assert law.telemetry.qp_fallbacks >= 30  # most steps needed the QP (some skip it)
+    assert all(spec.u_min - 1e-12 <= u <= spec.u_max + 1e-12 for u, _ in moves)
+    assert all(spec.du_min - 1e-12 <= du <= spec.du_max + 1e-12 for _, du in moves)
+    assert max(u for u, _ in moves) == pytest.approx(spec.u_max)  # the magnitude limit bound
+    assert max(du for _, du in moves) == pytest.approx(spec.du_max)  # so did the rate limit
+
+
 def test_a_diverged_observer_is_reset_and_counted(cfg):
     """The ESO restart on a non-finite estimate is a fallback too: counted, cumulatively."""
     law = build_eso_mpc(cfg)

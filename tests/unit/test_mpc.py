@@ -99,14 +99,18 @@ def test_h_and_g_match_the_cost_and_equal_the_closed_form_when_nothing_binds(r, 
 
 @pytest.mark.parametrize("backend_name", ["proxqp", "daqp"])
 @pytest.mark.parametrize("u_prev", [0.0, 0.45, -0.5])
-def test_respects_every_limit_when_they_bind(backend_name, u_prev):
+@pytest.mark.parametrize(("direction", "d_sign"), [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0)])
+def test_respects_every_limit_when_they_bind(backend_name, u_prev, direction, d_sign):
+    """Steps both ways, with the disturbance increment along or against them: the first
+    move's bounds are shifted by Φ·d̂ (eq. 36–38), and dropping that shift passed when only
+    a positive step with a positive d̂ was tested."""
     _model, mpc = make()
     n, nx = mpc.n, mpc.nx
     xbar = np.zeros(nx)
     xbar[3] = 0.0
     xref = np.zeros(n * nx)
-    xref.reshape(n, nx)[:, 3] = 0.7  # a large step in the reference: everything wants to move
-    dhat = 40.0  # and a disturbance increment to compensate
+    xref.reshape(n, nx)[:, 3] = 0.7 * direction  # a large step: everything wants to move
+    dhat = 40.0 * d_sign  # and a disturbance increment to compensate
     mpc.update(xbar, xref, u_prev, dhat)
     sv = MpcSolver(mpc, make_backend_for(backend_name, mpc))
     assert sv.solve()

@@ -60,10 +60,15 @@ def test_injected_fault_is_named_valve_neutral_and_reset_restores(shared_session
     if not name.startswith("fin") and fault != "pause":
         assert s.listener.fin_range_since(t_hold) < 0.5
     # Reset is refused while the cause is present (for latched sensor/HPU causes) …
-    rc, _ = rig.finctl("reset")
-    if rc == 0:
-        # the cause may clear between frames (e.g. e2e counts); it must then be STANDBY
-        assert rig.status()["mode"] in ("STANDBY", "FAULT")
+    rc, out = rig.finctl("reset")
+    if name.endswith("_e2e"):
+        # the E2E count can restart between two frames that arrive together over the ptys;
+        # a refusal must still leave the FAULT, an acceptance is STANDBY
+        assert rig.status()["mode"] == ("STANDBY" if rc == 0 else "FAULT"), (rc, out)
+    else:
+        # a timeout, an HPU level or a paused node: present all the while it is injected
+        # (before, rc 0 or not was not checked at all, and nothing held for rc != 0)
+        assert rc == 1 and "refused" in out and rig.status()["mode"] == "FAULT", (rc, out)
     # … and accepted once it is gone; control is restored.
     s.inject()
     time.sleep(0.3)

@@ -100,10 +100,10 @@ def test_mode_changes_from_finctl_and_ccu_respect_authority(session):
     rig = session.rig
     # REMOTE authority: the operator may only stop; the CCU commands the mode.
     rc, out = rig.finctl("mode", "park")
-    assert rc != 0 and "REMOTE" in out
+    assert rc == 1 and "refused" in out and "REMOTE" in out
     assert rig.status()["mode"] == "STANDBY"
     rc, out = rig.finctl("setpoint", "10")
-    assert rc != 0
+    assert rc == 1 and "refused" in out, (rc, out)  # not a traceback, not unreachable (2)
     ccu = Ccu(ManagedBus(BusConfig(interface=rig.transport, channel=rig.channel(2))))
     ccu.speed_kn = 18.0
     ccu.command_deg = 10.0
@@ -127,9 +127,10 @@ def test_mode_changes_from_finctl_and_ccu_respect_authority(session):
     st = rig.wait_for(lambda s: abs(s["fin_angle_deg"] - 12.0) < 0.5, 5.0)
     assert st["mode"] == "LOCAL" and st["authority"] == "LOCAL"
     rc, out = rig.finctl("authority", "remote")  # refused while in LOCAL mode
-    assert rc != 0
+    assert rc == 1 and "refused" in out, (rc, out)
+    assert rig.status()["authority"] == "LOCAL"
     rc, out = rig.finctl("mode", "flying")
-    assert rc != 0 and rig.status()["mode"] == "LOCAL"
+    assert rc == 2 and "invalid choice" in out and rig.status()["mode"] == "LOCAL"
 
 
 def test_sigterm_during_motion_neutral_exit_0_clean_restart(session):
@@ -299,8 +300,9 @@ def test_plant_killed_and_restarted(session):
     rig.plant = None
     st = rig.wait_for(lambda st: "fin_sensor_timeout" in st["faults"], DETECTION_BOUND_S + 0.5)
     assert st["mode"] == "FAULT"
-    rc, _ = rig.finctl("reset")
-    assert rc != 0  # the plant is still gone
+    rc, out = rig.finctl("reset")
+    assert rc == 1 and "refused" in out, (rc, out)  # the plant is still gone
+    assert rig.status()["mode"] == "FAULT"
     # the fin did not move while the plant was down: it restarts where it stood
     rig.start_plant(extra=[f"node.fault_file={session.fault_file}", "node.initial_deg=5"])
     session.reset_to_standby(timeout_s=10.0)

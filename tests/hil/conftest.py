@@ -182,7 +182,7 @@ class Listener:
             cmds = [(t, en, ma) for t, en, ma in self.valve if t >= t0]
         first = None
         for t, en, ma in cmds:
-            neutral = en < 0.5 or abs(ma) < 1e-9
+            neutral = en == 0 and ma == 0.0  # the daemon's neutral: disabled and 0 mA
             if neutral and first is None:
                 first = t
             elif not neutral:

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -63,6 +64,18 @@ def start(config: Path, notify: NotifyListener, *extra: str, **env: str) -> subp
         env=full_env,
         cwd=REPO,
     )
+
+
+@contextlib.contextmanager
+def stopped_at_exit(proc: subprocess.Popen, notify: NotifyListener) -> Iterator[None]:
+    """Whatever the block does, the daemon is killed if still running and the listener
+    closed when it ends."""
+    try:
+        yield
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        notify.close()
 
 
 def signal_and_wait(proc: subprocess.Popen, signum: int) -> tuple[int, float]:
@@ -233,17 +246,13 @@ def test_a_disabled_watchdog_under_a_manager_that_asks_for_one_refuses_the_start
 def test_signal_neutral_final_status_exit_0_within_1s(tmp_path: Path, signum: int) -> None:
     notify = NotifyListener(tmp_path)
     proc = start(write_config(tmp_path), notify, WATCHDOG_USEC="100000")
-    try:
+    with stopped_at_exit(proc, notify):
         assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
         assert (tmp_path / "ctl.sock").exists()
         assert notify.wait_for("WATCHDOG=1", 2)
         assert notify.wait_for("STATUS=mode=", 3)
         code, elapsed = signal_and_wait(proc, signum)
         assert notify.wait_for("STOPPING=1", 1.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        notify.close()
     out, err = proc.communicate()
     assert code == 0, err.decode()
     assert elapsed < 1.0, elapsed
@@ -263,14 +272,10 @@ def test_sigterm_exits_while_the_service_manager_reads_nothing(tmp_path: Path) -
     blocking send hung it: SIGTERM was never acted on)."""
     notify = NotifyListener(tmp_path)
     proc = start(write_config(tmp_path), notify, WATCHDOG_USEC="100000")
-    try:
+    with stopped_at_exit(proc, notify):
         assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
         time.sleep(1.5)  # nothing read: 30 watchdogs against a queue of 10
         code, elapsed = signal_and_wait(proc, signal.SIGTERM)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        notify.close()
     out, err = proc.communicate()
     assert code == 0, err.decode()
     assert elapsed < 1.0, elapsed
@@ -305,7 +310,7 @@ def test_a_log_output_that_breaks_costs_lines_not_the_daemon(
     proc = subprocess.Popen(cmd, stdout=w, stderr=subprocess.PIPE, env=env, cwd=REPO)
     os.close(w)
     sock = tmp_path / "ctl.sock"
-    try:
+    with stopped_at_exit(proc, notify):
         if reader_gone == "at_start":
             os.close(r)
         assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
@@ -317,10 +322,6 @@ def test_a_log_output_that_breaks_costs_lines_not_the_daemon(
         status = json.loads(_finctl(sock, "status", "--json").stdout)
         assert proc.poll() is None and status["log_dropped"] >= 3, status["log_dropped"]
         code, elapsed = signal_and_wait(proc, signal.SIGTERM)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        notify.close()
     err = proc.communicate()[1].decode()
     assert code == 0 and elapsed < 1.0, (code, elapsed, err)
     assert "Traceback" not in err, err

@@ -41,8 +41,15 @@ _Loader.add_implicit_resolver(
 
 
 def yaml_load(text: str) -> Any:
-    """Parse YAML text with the project's loader (safe; exponent floats without a dot)."""
-    return yaml.load(text, Loader=_Loader)
+    """Parse YAML text with the project's loader (safe; exponent floats without a dot).
+
+    Errors are ``yaml.YAMLError``: a value the loader's own conversion refuses (an integer
+    of more than 4 300 digits: Python's int-from-text limit) is reported as one too.
+    """
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except ValueError as exc:  # e.g. int() on a number beyond sys.get_int_max_str_digits()
+        raise yaml.YAMLError(str(exc)) from exc
 
 
 class ConfigError(ValueError):
@@ -99,7 +106,8 @@ def parse_override(text: str) -> tuple[str, Any]:
     try:
         value = yaml_load(raw) if raw.strip() else ""
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{key}: cannot parse value {raw!r}: {exc}") from exc
+        shown = raw if len(raw) <= 60 else raw[:40] + f"… ({len(raw)} characters)"
+        raise ConfigError(f"{key}: cannot parse value {shown!r}: {exc}") from exc
     return key, value
 
 
@@ -247,9 +255,7 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         except OverflowError:  # an int beyond the float range
             number = math.inf
         if not math.isfinite(number):
-            shown = (
-                f"{value!r}" if len(repr(value)) <= 40 else f"a number of {len(str(value))} digits"
-            )
+            shown = f"{value!r}" if abs(value) < 1e40 else "a number beyond the float range"
             raise ConfigError(f"{key}: expected a finite number, got {shown}")
         return number
     if tp is str:

@@ -145,6 +145,11 @@ def test_keys_of_mixed_types_and_huge_numbers_are_config_errors(tmp_path: Path) 
     huge = "1" + "0" * 400
     with pytest.raises(ConfigError, match="bus_trip_s: expected a finite number, got a number"):
         load_service_config(write(tmp_path, MINIMAL), [f"supervision.bus_trip_s={huge}"])
+    digits = "1" + "0" * 5000  # beyond Python's int-from-text limit: before, a ValueError
+    with pytest.raises(ConfigError, match=r"bus_trip_s: cannot parse value '1000.*5001 char"):
+        load_service_config(write(tmp_path, MINIMAL), [f"supervision.bus_trip_s={digits}"])
+    with pytest.raises(ConfigError, match="not valid YAML: Exceeds the limit"):
+        load_service_config(write(tmp_path, MINIMAL + f"loop: {{rate_hz: {digits}}}\n"))
     with pytest.raises(ConfigError, match="unknown key 'x' under top level"):
         load_service_config(write(tmp_path, MINIMAL + "1: a\n"), ["x.y=1"])
 

@@ -1028,6 +1028,8 @@ class ControlLoop:
             "fault_counts": {f.name: f.count for f in self.sup.faults if f.count},
             "refused_requests": s["refused"],
             "e2e_errors": s["e2e_errors"],
+            # per input frame (ints the loop increments: a copy, read off the RT thread)
+            "e2e_errors_by_frame": dict(self.e2e_errors),
             "implausible_samples": s["implausible_samples"],
             "fin_law": {  # the law's cumulative counts (FinLoopTelemetry)
                 "solver_fallbacks": s["solver_fallbacks"],

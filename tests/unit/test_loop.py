@@ -951,6 +951,8 @@ def test_a_ccu_frame_beyond_the_dbc_range_is_counted_and_not_used(signal: str, b
     r.tick(20)
     s = r.status()
     assert s["e2e_errors"] == before + 1
+    assert s["e2e_errors_by_frame"]["CcuCommand"] == 1  # named by frame
+    assert s["e2e_errors_by_frame"]["FinAngleSensor"] == 0
     assert r.mode is Mode.CONVENTIONAL and s["ccu"]["fresh"]
     assert s["ccu"]["command_deg"] == pytest.approx(10.0, abs=0.01)
     r.script.raw_signal["CcuCommand"] = (signal, raw, 1000)

@@ -24,6 +24,7 @@ A fault is ``name[=value][@start_s[+duration_s]]`` (times from the node's start;
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -52,12 +53,9 @@ FAULT_NAMES = (
     "oil_level",
     "pause",
 )
-NEEDS_VALUE = {
-    "fin_noise", "swash_noise", "fin_delay", "swash_delay", "flood", "garbage", "relief",
-    "charge", "pressure_offset", "oil_temperature", "oil_level",
-}  # fmt: skip
 #: the values each fault takes (its unit as in the table above); beyond, the fault is refused
-#: (before: ``fin_delay=-5`` crashed the running node with an IndexError)
+#: (before: ``fin_delay=-5`` crashed the running node with an IndexError). The HPU faults
+#: take the ranges of the signals they fake, from the DBC (:func:`value_range`).
 VALUE_RANGES: dict[str, tuple[float, float]] = {
     "fin_noise": (0.0, 45.0),
     "swash_noise": (0.0, 45.0),
@@ -67,12 +65,17 @@ VALUE_RANGES: dict[str, tuple[float, float]] = {
     "swash_delay": (0.0, 10_000.0),
     "flood": (0.0, 100_000.0),
     "garbage": (0.0, 100_000.0),
-    "relief": (0.0, 40.0),  # the line pressure signals' range (DBC)
-    "charge": (0.0, 5.0),
-    "pressure_offset": (-40.0, 40.0),
-    "oil_temperature": (-40.0, 150.0),
-    "oil_level": (0.0, 100.0),
 }
+#: HPU fault → the HpuStatus signal whose DBC range bounds its value
+HPU_SIGNALS = {
+    "relief": "LinePressureA",
+    "pressure_offset": "LinePressureA",  # an offset either way, up to the full range
+    "charge": "ChargePressure",
+    "oil_temperature": "OilTemperature",
+    "oil_level": "OilLevel",
+}
+#: the faults that need ``=VALUE`` (a counter jump has a default step)
+NEEDS_VALUE = (set(VALUE_RANGES) | set(HPU_SIGNALS)) - {"fin_counter_jump", "swash_counter_jump"}
 _NUMBER = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"  # no sign: a '+' ends the start time
 _SPEC = re.compile(
     r"^(?P<name>[a-z_]+)(?:=(?P<value>[-+0-9.eE]+))?"
@@ -120,9 +123,21 @@ def parse_fault(text: str) -> FaultSpec:
     return spec
 
 
+@functools.cache
+def value_range(name: str) -> tuple[float, float]:
+    """The values fault ``name`` takes; (0, 0) for one that takes none."""
+    signal = HPU_SIGNALS.get(name)
+    if signal is None:
+        return VALUE_RANGES.get(name, (0.0, 0.0))
+    from fincontroller.can.codec import Codec
+
+    sig = next(x for x in Codec().layout("HpuStatus").signals if x.name == signal)
+    return (-sig.maximum, sig.maximum) if name == "pressure_offset" else (sig.minimum, sig.maximum)
+
+
 def check_fault(spec: FaultSpec, where: str) -> None:
-    """``ConfigError`` unless the fault's value lies in :data:`VALUE_RANGES` (finite)."""
-    lo, hi = VALUE_RANGES.get(spec.name, (0.0, 0.0))  # the rest take no value (0)
+    """``ConfigError`` unless the fault's value lies in :func:`value_range` (finite)."""
+    lo, hi = value_range(spec.name)
     if not (math.isfinite(spec.value) and lo <= spec.value <= hi):
         if lo == hi:
             raise ConfigError(f"{where}: {spec.name} takes no value")

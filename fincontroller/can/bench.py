@@ -97,6 +97,9 @@ def _cases(codec: Codec) -> list[tuple[str, Callable[[], object]]]:
         ("FrameDecoder.decode(FinAngleSensor)", lambda: dec.decode(fin)),
         ("FrameDecoder.decode(HpuStatus)", lambda: dec.decode(hpu)),
         ("FrameDecoder.decode(ControllerStatus) -> None", lambda: dec.decode(status)),
+        # what the loop calls (values into a list per message, range-checked)
+        ("FrameDecoder.decode_into(FinAngleSensor)", lambda: dec.decode_into(fin)),
+        ("FrameDecoder.decode_into(HpuStatus)", lambda: dec.decode_into(hpu)),
         ("Codec.decode(FinAngleSensor)", lambda: codec.decode(fin)),
         ("CounterMonitor.check", lambda: mon.check("FinAngleSensor", next(counter) & 0xF)),
         ("cantools encode_message(ValveCommand)", lambda: db.encode_message(32, cantools_valve)),

@@ -293,6 +293,7 @@ class ControlLoop:
         )
         self._counters = CounterMonitor()
         self._last_any: dict[int, int] = {}
+        self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
         self._silence_ns = {
             self._ids["FinAngleSensor"]: round(self.sup.limits.fin_timeout_s * 1e9),
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
@@ -609,6 +610,7 @@ class ControlLoop:
         x.bus_healthy = self.bus.healthy and getattr(self.bus, "proven", True)
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)
+        self._judged_ns = now
         x.fin_new = False
         x.fin_samples = 0
         x.fin_e2e_bad = False
@@ -707,12 +709,15 @@ class ControlLoop:
             if v is None:
                 continue
             name = self._names[fid]
-            # after a silence (no frame at all, good or bad) longer than the timeout the
-            # next frame re-synchronises the alive counter; a sender that keeps repeating
-            # or jumping its counter never does
+            # after a silence (no frame at all, good or bad) longer than the timeout, and
+            # judged so by an earlier tick's supervision (the timeout has acted), the next
+            # frame re-synchronises the alive counter; a sender that keeps repeating or
+            # jumping its counter never does. Judged against this tick's time instead, a
+            # stuck sender repeating one frame just slower than the timeout would be taken
+            # afresh every time, before this tick's supervision could see the silence.
             last_any = self._last_any.get(fid, -1)
             self._last_any[fid] = now
-            if last_any >= 0 and now - last_any > self._silence_ns[fid]:
+            if last_any >= 0 and self._judged_ns - last_any > self._silence_ns[fid]:
                 counters.reset(name)
             if not counters.check(name, v[0]):  # v[0]: AliveCounter
                 self._bad_frame(name)

@@ -178,6 +178,60 @@ def test_a_sender_replaying_two_frames_trips_e2e(rig: Rig, frame: str, name: str
     assert n <= 6  # three rejected frames in a row (before: every second one got through)
 
 
+@pytest.mark.parametrize("every", [2, 3, 4])
+@pytest.mark.parametrize(
+    ("frame", "signal", "flag", "timeout"),
+    [
+        ("FinAngleSensor", "FinAngle", "send_fin", "fin_sensor_timeout"),
+        ("SwashAngleSensor", "SwashAngle", "send_swash", "swash_sensor_timeout"),
+    ],
+)
+def test_a_stuck_sender_repeating_one_frame_trips(
+    rig: Rig, frame: str, signal: str, flag: str, timeout: str, every: int
+) -> None:
+    """A stuck sensor re-sends one frame (same counter, same value) every ``every`` ticks,
+    around its 2-tick timeout. Before, a repeat arriving just after the timeout (every 3
+    ticks) re-synchronised the alive counter in the very tick the timeout was due, before
+    supervision ran: each repeat was taken as fresh, neither fault ever tripped and the law
+    ran on the frozen value."""
+    active_rig(rig, 5.0)
+    stuck = rig.node_codec.encode(frame, {signal: 1.0})
+    setattr(rig.script, flag, False)
+    ticks = iter(range(1, 10_000))
+    rig.clock.hooks.append(lambda _d: next(ticks) % every or rig.node.send(stuck))
+    n = trip_and_check(rig, timeout, 10)  # the first repeat is no fresh sample
+    assert n <= 6
+    if every <= 3:  # a repeat before the trip: counted as an E2E error
+        assert rig.status()["e2e_errors_by_frame"][frame] >= 1
+
+
+def test_a_stuck_hpu_repeating_one_frame_just_slower_than_its_timeout_trips(rig: Rig) -> None:
+    """The same for HpuStatus (20 ms timeout): one frame again every 21 ms was taken as fresh
+    every time; after the reset of the first trip, frozen pressures and oil values went
+    unnoticed."""
+    active_rig(rig)
+    stuck = rig.node_codec.encode(
+        "HpuStatus",
+        {
+            "FilterClogged": 0,
+            "MotorRunning": 1,
+            "LinePressureA": 8.0,
+            "LinePressureB": 1.5,
+            "ChargePressure": 1.5,
+            "OilLevel": 80.0,
+            "OilTemperature": 40.0,
+        },
+    )
+    rig.script.send_hpu = False
+    ticks = iter(range(1, 10_000))
+    rig.clock.hooks.append(lambda _d: next(ticks) % 21 or rig.node.send(stuck))
+    trip_and_check(rig, "bus", 60)  # the switch-over's gap
+    rig.request("reset")  # accepted or not: the repeats must not pass for fresh frames
+    rig.tick(200)
+    assert rig.mode is Mode.FAULT and "bus" in rig.status()["faults"]
+    assert rig.status()["e2e_errors_by_frame"]["HpuStatus"] >= 1
+
+
 def test_one_duplicated_hpu_frame_is_no_fault(rig: Rig) -> None:
     """A repeated alive counter costs that frame only. (For one commit of this session the
     next frame was rejected too, and one duplicated HpuStatus left a 30 ms gap: over its

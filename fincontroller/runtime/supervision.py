@@ -301,9 +301,16 @@ class Supervisor:
 
     def judge_fin_sample(self, x: Inputs) -> bool:
         """Whether this tick's new fin sample is plausible: within ±``fin_range`` and no
-        faster than ``fin_rate_limit`` from the last sample (judged over the sensor cycles
-        it spans). Once per tick, before :meth:`update` uses the verdict; the loop calls it
-        before the servo, so that an implausible sample is not fed to the control law."""
+        faster than ``fin_rate_limit`` from the last *plausible* sample (judged over the time
+        since it, at least the sensor cycles this tick's samples span). Once per tick, before
+        :meth:`update` uses the verdict; the loop calls it before the servo, so that an
+        implausible sample is not fed to the control law.
+
+        A rejected sample is no reference for the next one: judged against the previous
+        sample, good or bad, a sensor that jumped and stayed (a stuck or offset sensor) was
+        implausible for one sample and fed to the law from the next on. Against the last
+        plausible one it stays implausible (three in a row trip) until the time since that
+        sample allows the jump at ``fin_rate_limit``."""
         lim = self.limits
         now = x.now_ns
         fin = x.fin_rad
@@ -319,8 +326,9 @@ class Supervisor:
                 dt = dt_sensor
             if abs(fin - self._prev_fin) > lim.fin_rate_limit_rad_s * dt:
                 bad = True
-        self._prev_fin = fin
-        self._prev_fin_ns = now
+        if not bad:
+            self._prev_fin = fin
+            self._prev_fin_ns = now
         self._fin_bad = bad
         return not bad
 

@@ -250,6 +250,35 @@ def test_fin_out_of_range_implausible_rate(rig: Rig) -> None:
     assert "over_travel" not in rig.status()["faults"]
 
 
+def test_a_fin_sensor_that_jumps_and_stays_trips_and_is_never_fed_to_the_law(rig: Rig) -> None:
+    """Judged against the previous sample, rejected or not, a jump that stays (5° → 35° in
+    1 ms) was implausible once and fed to the law from the next sample on: the servo drove
+    the real fin to the stop and only ``follow_up`` tripped, 3 s later."""
+    active_rig(rig, 5.0)
+    rig.tick(500)
+    fed = rig.loop._fin_for_law
+    rig.script.fin_override_deg = 35.0
+    for _ in range(3):
+        rig.tick()
+        assert rig.loop._fin_for_law == fed  # the last plausible sample, held
+    trip_and_check(rig, "fin_out_of_range", 5)
+    assert abs(math.degrees(rig.plant.fin) - 5.0) < 1.0
+
+
+def test_a_two_sample_fin_spike_is_not_fed_to_the_law(rig: Rig) -> None:
+    active_rig(rig, 5.0)
+    rig.tick(500)
+    fed = rig.loop._fin_for_law
+    for value in (40.0, 40.0):
+        rig.script.fin_override_deg = value
+        rig.tick()
+        assert rig.loop._fin_for_law == fed
+    rig.script.fin_override_deg = None
+    rig.tick(3)
+    assert rig.mode is Mode.LOCAL  # two in a row: warnings, no trip
+    assert rig.status()["fault_counts"]["fin_out_of_range"] == 1
+
+
 def test_a_swashplate_sample_beyond_its_travel_is_dropped_counted_and_times_out(
     rig: Rig,
 ) -> None:
@@ -321,9 +350,23 @@ def test_heartbeat_node_state_follows_mode_and_warnings(rig: Rig) -> None:
     assert names[node_state()] == "FAULT" and rig.mode is Mode.FAULT
 
 
+def ramp_fin_sensor(rig: Rig, start_deg: float, end_deg: float, deg_per_tick: float) -> None:
+    """Move the fin reading from ``start_deg`` towards ``end_deg`` at a plausible rate (the
+    loop ticks at 1 kHz: 0.05°/tick is 50°/s), one tick a step, stopping at ``end_deg``."""
+    step = deg_per_tick if end_deg > start_deg else -deg_per_tick
+    value = start_deg
+    while (end_deg - value) * step > 0:
+        value = min(value + step, end_deg) if step > 0 else max(value + step, end_deg)
+        rig.script.fin_override_deg = value
+        rig.tick()
+
+
 def test_over_travel(rig: Rig) -> None:
     active_rig(rig)
-    rig.script.fin_override_deg = 44.5
+    # pushed out at 50°/s (a jump there would be an implausible sample, fin_out_of_range)
+    ramp_fin_sensor(rig, math.degrees(rig.plant.fin), 43.9, 0.05)
+    assert rig.mode is Mode.LOCAL
+    ramp_fin_sensor(rig, 43.9, 44.5, 0.05)
     trip_and_check(rig, "over_travel", 5)
     # At rest beyond the limit with the valve neutral the cause no longer drives the fin
     # outward: reset is accepted (STANDBY, the warning still shown) so that the servo can
@@ -332,7 +375,7 @@ def test_over_travel(rig: Rig) -> None:
     r = rig.request("reset")
     assert r.accepted, r.reason
     assert rig.mode is Mode.STANDBY and "over_travel" in rig.status()["faults"]
-    rig.script.fin_override_deg = 10.0
+    ramp_fin_sensor(rig, 44.5, 10.0, 0.05)
     rig.tick(5)
     assert rig.status()["faults"] == []
 
@@ -718,17 +761,17 @@ def test_an_implausible_fin_sample_is_held_from_the_law() -> None:
     r.script.fin_override_deg = 30.0
     r.tick()
     r.script.fin_override_deg = None
-    r.tick(3)  # the jump back is implausible too; the next sample is fine again
+    r.tick(3)  # back near the last plausible sample: fine again
     (_, f1, n1), (_, f2, n2), (_, f3, n3), (_, _, n4) = seen[i : i + 4]
-    assert (n1, n2, n3, n4) == (False, False, True, True)
-    assert f1 == f2 == seen[i - 1][1] and abs(f1) < 0.01 and abs(f3) < 0.01
+    assert (n1, n2, n3, n4) == (False, True, True, True)
+    assert f1 == seen[i - 1][1] and abs(f1) < 0.01 and abs(f2) < 0.01 and abs(f3) < 0.01
     assert r.status()["fault_counts"]["fin_out_of_range"] == 1 and r.mode is Mode.LOCAL
-    # a lasting shift (a sensor re-zeroed by 1°): one sample held, then followed
+    # a lasting shift (a sensor re-zeroed by 1°): held, judged against the last plausible
+    # sample, so three in a row trip (before: one sample held, then the shift was followed)
     i = len(seen)
     r.script.fin_override_deg = 1.0
-    r.tick(3)
-    assert [n for _, _, n in seen[i : i + 3]] == [False, True, True]
-    assert seen[i + 2][1] == pytest.approx(DEG)
+    trip_and_check(r, "fin_out_of_range", 3)
+    assert all(not n and abs(f) < 0.01 for _, f, n in seen[i:])
     r.close()
 
 
@@ -1080,9 +1123,19 @@ def test_local_setpoint_tracking_and_refusals(rig: Rig) -> None:
     assert rig.status()["limit_deg"] == 0.0  # no command in STANDBY (before: PARK's 43°)
 
 
+def move_plant_fin(rig: Rig, deg: float, deg_per_tick: float = 0.1) -> None:
+    """Push the stand-in plant's fin to ``deg`` at 100°/s, a tick a step (a jump would be
+    an implausible fin sample: fin_out_of_range)."""
+    target = deg * DEG
+    while rig.plant.fin != target:
+        step = deg_per_tick * DEG
+        rig.plant.fin = max(rig.plant.fin - step, min(rig.plant.fin + step, target))
+        rig.tick()
+
+
 def test_bumpless_entry_to_local_starts_at_the_fin(rig: Rig) -> None:
     rig.to_standby()
-    rig.plant.fin = 7.0 * DEG
+    move_plant_fin(rig, 7.0)
     rig.tick(5)
     rig.request("authority", Authority.LOCAL)
     assert rig.request("mode", Mode.LOCAL).accepted
@@ -1111,7 +1164,7 @@ def test_bumpless_entry_to_local_ignores_an_implausible_sample(rig: Rig) -> None
 def test_bumpless_entry_to_local_is_within_the_local_limit() -> None:
     rig = Rig(["modes.local_limit_deg=30"])
     rig.to_standby()
-    rig.plant.fin = 35.0 * DEG  # beyond the local limit, inside the travel
+    move_plant_fin(rig, 35.0)  # beyond the local limit, inside the travel
     rig.tick(5)
     rig.request("authority", Authority.LOCAL)
     assert rig.request("mode", Mode.LOCAL).accepted

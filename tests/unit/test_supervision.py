@@ -175,10 +175,37 @@ def test_one_corrupt_sample_beyond_the_limit_is_no_over_travel_trip() -> None:
     r.tick()
     r.x.fin_rad = math.radians(44.5)
     assert r.tick() == [] and r.level("over_travel") is Level.NONE
-    r.x.fin_rad = 0.0  # the next sample is the fin again (a jump back: also implausible)
-    assert r.tick() == [] and r.level("fin_out_of_range") is Level.WARNING
+    assert r.level("fin_out_of_range") is Level.WARNING
+    r.x.fin_rad = 0.0  # the next sample is the fin again: plausible against the last good one
     assert r.tick() == [] and r.level("fin_out_of_range") is Level.NONE
     assert r.sup.latched() == []
+
+
+def test_a_fin_reading_that_jumps_and_stays_is_judged_against_the_last_plausible_one() -> None:
+    """Before, the rate was judged against the previous sample even when that one had been
+    rejected: a reading that jumped and stayed was implausible once, then plausible."""
+    r = Rig()
+    r.x.servo_active = True
+    r.tick()
+    r.x.fin_rad = math.radians(10.0)  # 10° in 1 ms, and it stays there
+    assert r.tick() == [] and r.level("fin_out_of_range") is Level.WARNING
+    assert r.tick() == [] and r.level("fin_out_of_range") is Level.WARNING
+    assert r.tick() == ["fin_out_of_range"]
+    # plausible again once the time since the last good sample allows the jump at 150°/s
+    ticks = 3
+    while r.level("fin_out_of_range") is not Level.NONE:
+        r.tick()
+        ticks += 1
+    assert ticks == math.ceil(10.0 / 150.0 * 1000.0)  # the 67th sample after the last good one
+
+
+def ramp_to(r: Rig, deg: float, deg_per_tick: float = 0.1) -> None:
+    """Move the fin reading to ``deg`` at a plausible rate (0.1°/tick = 100°/s), a tick a step."""
+    value = math.degrees(r.x.fin_rad)
+    while abs(deg - value) > 1e-9:
+        value += max(-deg_per_tick, min(deg_per_tick, deg - value))
+        r.x.fin_rad = math.radians(value)
+        r.tick()
 
 
 def test_over_travel_threshold() -> None:
@@ -199,7 +226,7 @@ def test_over_travel_at_rest_beyond_the_limit_lets_a_reset_bring_it_back() -> No
     r.x.fin_rad = math.radians(44.05)  # overshoot into the stop while driven (100°/s): trip
     assert r.tick() == ["over_travel"]
     r.x.servo_active = False  # FAULT: valve neutral, the fin rests at the stop
-    r.x.fin_rad = math.radians(45.0)
+    ramp_to(r, 45.0)
     r.tick(3)
     assert r.level("over_travel") is Level.WARNING
     assert r.sup.trip_cause() is None  # so a reset is accepted …
@@ -233,7 +260,7 @@ def test_over_travel_recovery_tolerates_sensor_noise_at_the_stop() -> None:
     r.x.fin_rad = math.radians(44.05)
     assert r.tick() == ["over_travel"]
     r.x.servo_active = False
-    r.x.fin_rad = math.radians(45.0)
+    ramp_to(r, 45.0)
     r.tick(3)
     r.sup.reset()
     r.x.servo_active = True
@@ -247,8 +274,7 @@ def test_over_travel_recovery_tolerates_sensor_noise_at_the_stop() -> None:
     assert r.level("over_travel") is Level.NONE
     # but driven further out during the recovery, beyond the band, it trips
     r.x.servo_active = False
-    r.x.fin_rad = math.radians(45.0)
-    r.tick()
+    ramp_to(r, 45.0)
     r.x.servo_active = True
     r.x.fin_rad = math.radians(45.0) + LIM.over_travel_band_rad + math.radians(0.01)
     assert r.tick() == ["over_travel"]

@@ -218,7 +218,8 @@ class ManagedBus:
         self.healthy = False
         self.error_count = 0  # every failed operation (open, send, receive)
         self.send_failures = 0  # send() calls that returned False (including while down)
-        self.recv_errors = 0
+        self.recv_errors = 0  # failed reads and error frames
+        self.error_frames = 0  # error frames (bus errors the controller reported), of those
         self.open_failures = 0
         self.invalid_messages = 0  # send() refused by python-can as malformed
         self.reconnects = 0  # successful re-opens after the first open
@@ -410,7 +411,10 @@ class ManagedBus:
             return None, self._poll is not None
         if msg.is_error_frame:
             self.recv_errors += 1
+            self.error_frames += 1
             self.error_count += 1
+            # SocketCAN puts the error class (CAN_ERR_BUSOFF, CAN_ERR_CRTL, …) in the ID
+            self.last_error = f"error frame (class 0x{msg.arbitration_id:X})"
             return None, True
         if not self.proven and self._proven_by_receive:
             self.proven = True
@@ -478,6 +482,7 @@ class ManagedBus:
             "error_count": self.error_count,
             "send_failures": self.send_failures,
             "recv_errors": self.recv_errors,
+            "error_frames": self.error_frames,
             "open_failures": self.open_failures,
             "invalid_messages": self.invalid_messages,
             "reconnects": self.reconnects,

@@ -294,6 +294,8 @@ class ControlLoop:
         self._counters = CounterMonitor()
         self._last_any: dict[int, int] = {}
         self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
+        self._bus_errors_logged = 0  # the bus's error count in the last bus_errors event
+        self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         self._silence_ns = {
             self._ids["FinAngleSensor"]: round(self.sup.limits.fin_timeout_s * 1e9),
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
@@ -607,10 +609,17 @@ class ControlLoop:
         self._estimator_resets_seen = tel.estimator_resets  # the law recovered; still a NaN
         # a reopened ManagedBus counts once it has sent a frame (``proven``), so a device that
         # opens but cannot send stays a bus fault instead of flickering healthy
-        x.bus_healthy = self.bus.healthy and getattr(self.bus, "proven", True)
+        bus = self.bus
+        x.bus_healthy = bus.healthy and getattr(bus, "proven", True)
+        # failed sends, failed reads and error frames (bus-off, error passive … as the CAN
+        # controller reports them): each rise a ``bus`` warning, and logged (≤ 1/s)
+        bus_errors = getattr(bus, "send_failures", 0) + getattr(bus, "recv_errors", 0)
+        x.bus_errors = bus_errors
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)
         self._judged_ns = now
+        if bus_errors != self._bus_errors_logged and now >= self._bus_errors_log_due_ns:
+            self._log_bus_errors(now, bus_errors)
         x.fin_new = False
         x.fin_samples = 0
         x.fin_e2e_bad = False
@@ -755,6 +764,22 @@ class ControlLoop:
                 self.ship_speed_kn = v[i_speed]
                 self.ccu_last_ns = now
                 self._ccu_request(int(v[i_mode]), int(v[i_reset]))
+
+    def _log_bus_errors(self, now: int, errors: int) -> None:
+        """A ``bus_errors`` event with the bus's counters (at most one a second)."""
+        bus = self.bus
+        self.log.put(
+            "bus_errors",
+            {
+                "new": errors - self._bus_errors_logged,
+                "send_failures": getattr(bus, "send_failures", 0),
+                "recv_errors": getattr(bus, "recv_errors", 0),
+                "error_frames": getattr(bus, "error_frames", 0),
+                "last_error": getattr(bus, "last_error", None),
+            },
+        )
+        self._bus_errors_logged = errors
+        self._bus_errors_log_due_ns = now + 1_000_000_000
 
     def _bad_frame(self, name: str) -> None:
         self.e2e_total += 1
@@ -1042,6 +1067,8 @@ class ControlLoop:
                 "rejected_inputs": s["rejected_inputs"],
             },
             "bus_healthy": bool(s["bus_healthy"]),
+            # the bus's own counters (live ints; ManagedBus.stats), e.g. error frames
+            "can": self._bus_counters(),
             "controller": self.cfg.controller.name,
             "loop": {
                 "ticks": s["ticks"],
@@ -1064,6 +1091,22 @@ class ControlLoop:
             # events the log queue lost while full (the oldest go first: never silent)
             "log_dropped": self.log.dropped,
         }
+
+    def _bus_counters(self) -> dict[str, Any]:
+        stats = getattr(self.bus, "stats", None)
+        if stats is None:  # a bare bus (tests): no counters
+            return {}
+        keys = (
+            "frames_sent",
+            "frames_received",
+            "send_failures",
+            "recv_errors",
+            "error_frames",
+            "reconnects",
+            "last_error",
+        )
+        st = stats()
+        return {k: st[k] for k in keys if k in st}
 
     def faults_detail(self) -> dict[str, Any]:
         """Every fault's record (``finctl faults``)."""

@@ -72,6 +72,7 @@ class Inputs:
     """
 
     __slots__ = (
+        "bus_errors",
         "bus_healthy",
         "charge_pressure_pa",
         "command_rad",
@@ -125,6 +126,9 @@ class Inputs:
         self.overruns_in_row = 0
         self.non_finite = False
         self.bus_healthy = True
+        # cumulative count of the bus's failed operations and error frames (ManagedBus:
+        # send failures + receive errors); a rise is a ``bus`` warning
+        self.bus_errors = 0
 
 
 class FaultState:
@@ -203,6 +207,7 @@ class Supervisor:
         self._follow_since = -1
         self._bus_bad_since = -1
         self._fallbacks_seen = 0
+        self._bus_errors_seen = 0
         self.hpu_stale = False
         self.new_trip: FaultState | None = None  # the first fault that tripped this update
         self.tripped_now: list[str] = []  # every fault that tripped this update
@@ -426,12 +431,15 @@ class Supervisor:
 
         if x.bus_healthy:
             self._bus_bad_since = -1
-            bus_level = Level.NONE
+            # up, but a send failed or an error frame (or a failed read) came in this tick:
+            # a warning (counted, shown), as a bad frame is for the E2E faults
+            bus_level = Level.WARNING if x.bus_errors > self._bus_errors_seen else Level.NONE
         else:
             if self._bus_bad_since < 0:
                 self._bus_bad_since = now
             long_bad = now - self._bus_bad_since >= self._bus_trip_ns
             bus_level = Level.TRIP if long_bad else Level.WARNING
+        self._bus_errors_seen = x.bus_errors
         if self.hpu_stale:  # HPU status missing: the pressure and oil checks are blind
             bus_level = Level.TRIP
         set_(self._bus, bus_level, now)

@@ -554,6 +554,65 @@ def test_sends_failing_in_a_row_take_the_bus_down_while_frames_still_arrive() ->
     r.close()
 
 
+class _EverySecondSendFailsBus(_SendDeadBus):
+    """Sends alternately fail (ENOBUFS) and go through: never three failures in a row."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        super().__init__(inner)
+        self.sends = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sends += 1
+        if self.sends % 2 == 0:
+            raise can.CanOperationError("Failed to transmit") from OSError(errno.ENOBUFS, "full")
+        self._inner.send(msg, timeout)
+
+
+def test_error_frames_are_a_counted_logged_bus_warning(rig: Rig) -> None:
+    """Before: error frames (SocketCAN's bus-off / error-passive reports) were counted inside
+    ManagedBus only — no fault level, no status field, no log event."""
+    active_rig(rig)
+    error = can.Message(is_error_frame=True, arbitration_id=0x040, data=bytes(8))  # BUSOFF
+    rig.node.send(error)
+    rig.tick()
+    s = rig.status()
+    assert "bus" in s["faults"] and rig.mode is Mode.LOCAL  # a warning, not a trip
+    assert s["fault_counts"]["bus"] == 1
+    assert s["can"]["error_frames"] == 1 and "0x40" in s["can"]["last_error"]
+    events = [f for e, f in rig.events if e == "bus_errors"]
+    assert events and events[-1]["error_frames"] == 1 and events[-1]["new"] == 1
+    rig.tick()
+    assert "bus" not in rig.status()["faults"]  # gone with the errors
+    for _ in range(50):  # more of them: one event a second at most, every one counted
+        rig.node.send(error)
+        rig.tick()
+    assert len([e for e, _ in rig.events if e == "bus_errors"]) == 1
+    assert rig.status()["can"]["error_frames"] == 51
+    rig.tick(1000)
+    last = [f for e, f in rig.events if e == "bus_errors"][-1]
+    assert last["error_frames"] == 51 and last["new"] == 50
+
+
+def test_failed_sends_that_leave_the_bus_up_are_a_counted_bus_warning() -> None:
+    """Every second valve command lost (ENOBUFS), never three in a row, so the bus stays up:
+    before, nothing but ManagedBus's own counter showed it."""
+    opened: list[int] = []
+
+    def opener(cfg: BusConfig) -> can.BusABC:
+        bus = open_bus(cfg, LOOP_INPUTS, install_filters=False)
+        opened.append(1)
+        return _EverySecondSendFailsBus(bus) if len(opened) == 1 else bus
+
+    r = Rig(opener=opener)
+    r.until(lambda: r.mode is Mode.STANDBY, 100)
+    r.tick(20)
+    s = r.status()
+    assert r.loop.bus.healthy and r.mode is Mode.STANDBY
+    assert s["fault_counts"].get("bus", 0) >= 1 and s["can"]["send_failures"] >= 10
+    assert any(e == "bus_errors" for e, _ in r.events)
+    r.close()
+
+
 class _FullQueueBus(_SendDeadBus):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         raise can.CanOperationError("Failed to transmit") from OSError(errno.ENOBUFS, "full")

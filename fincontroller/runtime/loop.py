@@ -265,6 +265,10 @@ class ControlLoop:
         self.sup = Supervisor(supervision_limits(cfg, codec.cycle_time_s))
         self.x = Inputs()
         self.board = StatusBoard()
+        # what is known before the first tick publishes (status asked for at once: INIT, the
+        # configured authority, not "?")
+        self.board.mode = self.modes.mode
+        self.board.authority = self.modes.authority
         self.requests: collections.deque[Request] = collections.deque()
         self.lateness = Ring(cfg.loop.history_ticks)
         self.fin_step = Ring(cfg.loop.history_ticks)
@@ -992,8 +996,11 @@ class ControlLoop:
             b.swash_rad = self.swash_rad
             b.command_rad = self.command_rad
             tel = self.servo.telemetry
-            b.planned_rad = tel.planned_reference_rad
-            b.swash_setpoint_rad = self.servo.swash_setpoint_rad
+            # as in ControllerStatus: without a running servo (STANDBY, FAULT …) there is no
+            # plan and no set-point (before, the last active mode's values were shown)
+            running = self._servo_running
+            b.planned_rad = tel.planned_reference_rad if running else self.fin_rad
+            b.swash_setpoint_rad = self.servo.swash_setpoint_rad if running else 0.0
             b.valve_a = self.valve_a
             b.fault_bits = self.sup.bits()
             b.ship_speed_kn = self.ship_speed_kn
@@ -1028,7 +1035,7 @@ class ControlLoop:
         recent = [
             f.name
             for f in self.sup.faults
-            if f.name not in names and f.last_seen_ns >= 0 and now - f.last_seen_ns <= hold_ns
+            if f.name not in names and f.last_warning_ns >= 0 and now - f.last_warning_ns <= hold_ns
         ]
         # a window of recent ticks only: sorting holds the GIL, and the loop needs it
         lat = self.lateness.last(STATUS_WINDOW)

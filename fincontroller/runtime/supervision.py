@@ -134,7 +134,16 @@ class Inputs:
 class FaultState:
     """One fault's record; mutated in place."""
 
-    __slots__ = ("count", "first_seen_ns", "last_seen_ns", "latched", "level", "name", "trips")
+    __slots__ = (
+        "count",
+        "first_seen_ns",
+        "last_seen_ns",
+        "last_warning_ns",
+        "latched",
+        "level",
+        "name",
+        "trips",
+    )
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -143,6 +152,7 @@ class FaultState:
         self.trips = 0  # rising edges to TRIP
         self.first_seen_ns = -1
         self.last_seen_ns = -1
+        self.last_warning_ns = -1  # last tick at warning level (a trip is not a warning)
         self.latched = False  # tripped since the last reset
 
     def as_dict(self) -> dict[str, object]:
@@ -257,6 +267,8 @@ class Supervisor:
                 if f.first_seen_ns < 0:
                     f.first_seen_ns = now
             f.last_seen_ns = now
+            if level is Level.WARNING:
+                f.last_warning_ns = now
             if level is Level.TRIP and prev is not Level.TRIP:
                 f.trips += 1
                 if not f.latched:

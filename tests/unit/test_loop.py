@@ -232,6 +232,50 @@ def test_a_stuck_hpu_repeating_one_frame_just_slower_than_its_timeout_trips(rig:
     assert rig.status()["e2e_errors_by_frame"]["HpuStatus"] >= 1
 
 
+@pytest.mark.parametrize("authority", ["local", "remote"])
+def test_status_before_the_first_tick_names_mode_and_authority(authority: str) -> None:
+    """Before: ``"authority": "?"`` until the first tick published."""
+    r = Rig([f"modes.initial_authority={authority}"])
+    s = r.status()
+    assert s["mode"] == "INIT" and s["authority"] == authority.upper()
+    r.close()
+
+
+def test_recent_warnings_lists_warnings_not_reset_trips(rig: Rig) -> None:
+    """Before: after a reset the timeout that had tripped (it has no warning level) was
+    listed under ``recent_warnings``."""
+    rig.to_standby()
+    rig.script.send_fin = False
+    rig.tick(5)
+    assert rig.mode is Mode.FAULT
+    rig.script.send_fin = True
+    rig.tick(5)
+    assert rig.request("reset").accepted
+    rig.tick(25)
+    s = rig.status()
+    assert s["faults"] == [] and s["recent_warnings"] == []
+    rig.script.corrupt_crc["FinAngleSensor"] = 1  # a real warning still shows
+    rig.tick(3)
+    assert rig.status()["recent_warnings"] == ["fin_sensor_e2e"]
+
+
+def test_status_shows_no_plan_or_set_point_without_a_running_servo(rig: Rig) -> None:
+    """Before: in STANDBY ``finctl status`` still showed the last LOCAL run's 30° plan and
+    swashplate set-point, while ControllerStatus on CAN said 0 and the fin angle."""
+    active_rig(rig, 30.0)
+    rig.tick(100)
+    s = rig.status()
+    assert s["planned_deg"] == pytest.approx(30.0, abs=0.5) and s["swash_setpoint_deg"] != 0.0
+    assert rig.request("mode", Mode.STANDBY).accepted
+    rig.tick(5)
+    rig.flush()
+    s = rig.status()
+    assert s["swash_setpoint_deg"] == 0.0 and s["planned_deg"] == s["fin_angle_deg"]
+    frame = rig.status_frames[-1]
+    assert frame["SwashCommand"] == 0.0
+    assert frame["PlannedReference"] == pytest.approx(s["planned_deg"], abs=0.025)  # 0.05° LSB
+
+
 def test_one_duplicated_hpu_frame_is_no_fault(rig: Rig) -> None:
     """A repeated alive counter costs that frame only. (For one commit of this session the
     next frame was rejected too, and one duplicated HpuStatus left a 30 ms gap: over its

@@ -142,14 +142,16 @@ class ModeMachine:
             return Decision(False, "still in INIT (waiting for valid sensor data)")
         if self.mode is Mode.FAULT:
             return Decision(False, "FAULT is latched: reset first")
-        if target is self.mode:
-            return UNCHANGED
         if (
             source is Source.OPERATOR
             and self.authority is Authority.REMOTE
             and target is not Mode.STANDBY
         ):
+            # before "already in that mode": under REMOTE the operator's request is refused
+            # whatever mode the CCU chose (it was "accepted" when it matched)
             return Decision(False, "authority is REMOTE: the operator may only request STANDBY")
+        if target is self.mode:
+            return UNCHANGED
         if target not in REQUESTABLE[self.mode]:
             return Decision(False, f"{self.mode.name} -> {target.name} is not allowed")
         if target is Mode.LOCAL and self.authority is not Authority.LOCAL:

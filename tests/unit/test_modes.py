@@ -118,6 +118,18 @@ def test_operator_under_remote_authority_may_only_stop() -> None:
         assert m.mode is Mode.STANDBY
 
 
+def test_operator_under_remote_authority_is_refused_the_mode_the_ccu_chose() -> None:
+    """Before: asking for the mode the fin was already in was "accepted" (finctl exit 0)."""
+    for mode in ACTIVE_MODES - {Mode.LOCAL}:
+        m = machine_in(mode, Authority.REMOTE)
+        refused = m.refused
+        d = m.request_mode(mode, Source.OPERATOR, OK)
+        assert not d.accepted and "REMOTE" in d.reason
+        assert m.mode is mode and m.refused == refused + 1
+    m = machine_in(Mode.STANDBY, Authority.REMOTE)
+    assert m.request_mode(Mode.STANDBY, Source.OPERATOR, OK).accepted  # stopping: always
+
+
 def test_guards() -> None:
     m = machine_in(Mode.STANDBY, Authority.REMOTE)
     d = m.request_mode(Mode.LOCAL, Source.OPERATOR, OK)

@@ -2,12 +2,14 @@
 
 Talks newline-delimited JSON to the service's Unix socket (``service.socket``; default
 ``$FINCTL_SOCKET`` or ``/run/fincontroller/control.sock``). Exit status: 0 done,
-1 refused by the service (the reason is printed), 2 daemon unreachable or bad usage.
+1 refused by the service (the reason is printed), 2 daemon unreachable or bad usage,
+3 the output could not be written (a full disk; a closed pipe, e.g. ``| head``, silently).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import socket
@@ -27,7 +29,7 @@ def _mode_name(text: str) -> str:
 
 
 DEFAULT_SOCKET = "/run/fincontroller/control.sock"
-EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE = 0, 1, 2
+EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, EXIT_OUTPUT = 0, 1, 2, 3
 
 
 class Unreachable(Exception):  # noqa: N818 - reads better at the call site
@@ -207,36 +209,61 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     err = err or sys.stderr
     client = Client(args.socket)
     try:
-        if args.command == "status":
-            ans = client.call({"cmd": "status"})
-            if not ans.get("ok"):
-                return _print_answer(ans, out, err)
-            s = ans["status"]
-            print(json.dumps(s, indent=2) if args.json else format_status(s), file=out)
-            return EXIT_OK
-        if args.command == "faults":
-            ans = client.call({"cmd": "faults"})
-            if not ans.get("ok"):
-                return _print_answer(ans, out, err)
-            doc = {k: v for k, v in ans.items() if k != "ok"}
-            print(json.dumps(doc, indent=2) if args.json else format_faults(doc), file=out)
-            return EXIT_OK
-        if args.command == "mode":
-            return _print_answer(client.call({"cmd": "mode", "mode": args.mode}), out, err)
-        if args.command == "authority":
-            doc = {"cmd": "authority", "authority": args.authority}
-            return _print_answer(client.call(doc), out, err)
-        if args.command == "setpoint":
-            return _print_answer(client.call({"cmd": "setpoint", "deg": args.deg}), out, err)
-        if args.command == "reset":
-            return _print_answer(client.call({"cmd": "reset"}), out, err)
-        if args.command == "watch":
-            return _watch(client, args, out)
+        rc = _dispatch(client, args, out, err)
+        out.flush()  # a failed write shows here, not as a traceback at interpreter exit
+        return rc
     except Unreachable as exc:
         print(f"finctl: {exc}", file=err)
         return EXIT_UNREACHABLE
+    except OSError as exc:  # writing the output failed (the client's own errors are Unreachable)
+        _output_failed(exc, out, err)
+        return EXIT_OUTPUT
     finally:
         client.close()
+
+
+def _output_failed(exc: OSError, out: TextIO, err: TextIO) -> None:
+    """A closed pipe (``finctl watch | head``) ends quietly; anything else (a full disk) is
+    said on stderr. Either way the rest of the output goes nowhere, so that the interpreter's
+    own flush at exit does not fail again with a traceback."""
+    if out is sys.stdout:
+        with contextlib.suppress(OSError, ValueError):  # no file behind stdout: nothing to do
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+    if isinstance(exc, BrokenPipeError):
+        return
+    with contextlib.suppress(OSError):  # stderr gone too: the exit status still tells
+        print(f"finctl: cannot write the output: {exc.strerror or exc}", file=err)
+
+
+def _dispatch(client: Client, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    """Run ``args.command`` on ``client``, printing to ``out`` / ``err``; the exit status."""
+    if args.command == "status":
+        ans = client.call({"cmd": "status"})
+        if not ans.get("ok"):
+            return _print_answer(ans, out, err)
+        s = ans["status"]
+        print(json.dumps(s, indent=2) if args.json else format_status(s), file=out)
+        return EXIT_OK
+    if args.command == "faults":
+        ans = client.call({"cmd": "faults"})
+        if not ans.get("ok"):
+            return _print_answer(ans, out, err)
+        doc = {k: v for k, v in ans.items() if k != "ok"}
+        print(json.dumps(doc, indent=2) if args.json else format_faults(doc), file=out)
+        return EXIT_OK
+    if args.command == "mode":
+        return _print_answer(client.call({"cmd": "mode", "mode": args.mode}), out, err)
+    if args.command == "authority":
+        doc = {"cmd": "authority", "authority": args.authority}
+        return _print_answer(client.call(doc), out, err)
+    if args.command == "setpoint":
+        return _print_answer(client.call({"cmd": "setpoint", "deg": args.deg}), out, err)
+    if args.command == "reset":
+        return _print_answer(client.call({"cmd": "reset"}), out, err)
+    if args.command == "watch":
+        return _watch(client, args, out)
     return EXIT_UNREACHABLE  # pragma: no cover - argparse guarantees a known command
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -132,3 +134,36 @@ def test_main_entry_point_uses_env_socket(tmp_path: Path, monkeypatch, capsys) -
     monkeypatch.setenv("FINCTL_SOCKET", str(tmp_path / "env.sock"))
     assert finctl.main(["status"]) == 2
     assert "env.sock" in capsys.readouterr().err
+
+
+def _finctl(sock: str, *argv: str, stdout: object) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "fincontroller.finctl", "--socket", sock, *argv],
+        stdout=stdout,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this machine")
+@pytest.mark.parametrize("argv", [["status", "--json"], ["faults"], ["status"]])
+def test_output_that_cannot_be_written_is_one_line_and_exit_3(
+    live: LiveRig, argv: list[str]
+) -> None:
+    """Before: a traceback (OSError ENOSPC) and exit 1, finctl's "refused"."""
+    with open("/dev/full", "w") as full:
+        p = _finctl(live.path, *argv, stdout=full)
+        _, err = p.communicate(timeout=30)
+    assert p.returncode == finctl.EXIT_OUTPUT, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines() == ["finctl: cannot write the output: No space left on device"]
+
+
+def test_watch_into_a_pipe_closed_by_its_reader_ends_quietly(live: LiveRig) -> None:
+    """``finctl watch | head -2``: before, a BrokenPipeError traceback and exit 1."""
+    p = _finctl(live.path, "watch", "--interval", "0.05", "--count", "200", stdout=subprocess.PIPE)
+    assert p.stdout is not None
+    assert "finctl watch" in p.stdout.readline()
+    p.stdout.close()  # the reader goes away
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == finctl.EXIT_OUTPUT and err == ""

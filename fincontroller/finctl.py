@@ -169,7 +169,13 @@ def format_status(s: dict[str, Any]) -> str:
         f" deg   valve {s.get('valve_ma'):7.3f} mA",
         f"ship speed   {s.get('ship_speed_kn'):6.2f} kn   CCU command "
         f"{s.get('ccu', {}).get('command_deg', 0.0):7.2f} deg "
-        f"({'fresh' if s.get('ccu', {}).get('fresh') else 'absent'})",
+        f"({'fresh' if s.get('ccu', {}).get('fresh') else 'absent'}"
+        + (
+            f", CCU {s['ccu']['node_state']}"
+            if s.get("ccu", {}).get("node_state", "OPERATIONAL") != "OPERATIONAL"
+            else ""
+        )
+        + ")",
         f"faults       {faults}" + (f"   (recent warnings: {warn})" if warn else ""),
         f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
         f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "

@@ -36,7 +36,13 @@ COUNTER_SIGNAL = "AliveCounter"
 COUNTER_MODULO = 16
 
 #: the frames the controller's tick consumes (for :meth:`Codec.decoder` and receive filters)
-LOOP_INPUTS: tuple[str, ...] = ("FinAngleSensor", "SwashAngleSensor", "HpuStatus", "CcuCommand")
+LOOP_INPUTS: tuple[str, ...] = (
+    "FinAngleSensor",
+    "SwashAngleSensor",
+    "HpuStatus",
+    "CcuCommand",
+    "CcuHeartbeat",
+)
 #: the frames the controller sends
 CONTROLLER_OUTPUTS: tuple[str, ...] = (
     "ValveCommand",

@@ -55,6 +55,7 @@ DEG = math.pi / 180.0
 MAX_FRAMES_PER_TICK = 64
 STATUS_WINDOW = 1000  # ticks over which status reports lateness percentiles
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
+NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
 
 
 class Bus(Protocol):
@@ -149,6 +150,7 @@ STATUS_FIELDS = (
     "ship_speed_kn",
     "ccu_command_rad",
     "ccu_fresh",
+    "ccu_node_state",
     "setpoint_rad",
     "limit_rad",
     "overruns",
@@ -268,6 +270,7 @@ class ControlLoop:
         # what is known before the first tick publishes (status asked for at once: INIT, the
         # configured authority, not "?")
         self.board.mode = self.modes.mode
+        self.board.ccu_node_state = NODE_OPERATIONAL
         self.board.authority = self.modes.authority
         self.requests: collections.deque[Request] = collections.deque()
         self.lateness = Ring(cfg.loop.history_ticks)
@@ -295,6 +298,7 @@ class ControlLoop:
             dec.index("CcuCommand", sig)
             for sig in ("FinAngleCommand", "ShipSpeed", "ModeRequest", "FaultReset")
         )
+        self._i_ccu_state = dec.index("CcuHeartbeat", "NodeState")
         self._counters = CounterMonitor()
         self._last_any: dict[int, int] = {}
         self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
@@ -305,6 +309,9 @@ class ControlLoop:
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
             self._ids["HpuStatus"]: round(self.sup.limits.hpu_timeout_s * 1e9),
             self._ids["CcuCommand"]: round(cfg.modes.ccu_timeout_s * 1e9),
+            self._ids["CcuHeartbeat"]: round(
+                cfg.supervision.sensor_timeout_cycles * codec.cycle_time_s("CcuHeartbeat") * 1e9
+            ),
         }
         self._rx: list[can.Message] = []
         # a down bus is reopened off this thread (ManagedBus.reconnect_in_background); the
@@ -337,6 +344,9 @@ class ControlLoop:
         self.ccu_command_rad = 0.0
         self.ship_speed_kn = 0.0
         self.ccu_last_ns = -1
+        # the CCU's own state from its heartbeat (NodeState; OPERATIONAL until one says
+        # otherwise: a CCU that sends none is judged by its command frames alone)
+        self.ccu_node_state = NODE_OPERATIONAL
         self._ccu_mode_req = -1  # -1: no CCU frame since start (the first one only primes)
         self._ccu_reset = 0
         self.setpoint_rad = 0.0
@@ -543,11 +553,14 @@ class ControlLoop:
         mode = modes.mode
 
         # CCU lost while following it: degrade to PARK (streamline and hold)
+        # ... or reporting a fault of its own in its heartbeat (FAULT, STOPPING)
         ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
+        ccu_faulted = self.ccu_node_state >= NODE_FAULT
         following = mode in (Mode.CONVENTIONAL, Mode.ZERO_SPEED)
-        if not ccu_fresh and following and modes.fallback(Mode.PARK):
+        if (ccu_faulted or not ccu_fresh) and following and modes.fallback(Mode.PARK):
             self.ccu_lost += 1
-            self.log.put("ccu_lost", {"from": mode.name, "to": "PARK"})
+            why = "the CCU's heartbeat reports a fault" if ccu_faulted else "CCU command stale"
+            self.log.put("ccu_lost", {"from": mode.name, "to": "PARK", "reason": why})
             mode = modes.mode
 
         # command for the mode
@@ -768,6 +781,8 @@ class ControlLoop:
                 self.ship_speed_kn = v[i_speed]
                 self.ccu_last_ns = now
                 self._ccu_request(int(v[i_mode]), int(v[i_reset]))
+            else:  # CcuHeartbeat
+                self.ccu_node_state = int(v[self._i_ccu_state])
 
     def _log_bus_errors(self, now: int, errors: int) -> None:
         """A ``bus_errors`` event with the bus's counters (at most one a second)."""
@@ -809,7 +824,8 @@ class ControlLoop:
     def _conditions(self) -> Conditions:
         now = self.x.now_ns
         fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
-        return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn)
+        faulted = self.ccu_node_state >= NODE_FAULT
+        return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn, faulted)
 
     def _ccu_request(self, mode_req: int, reset: int) -> None:
         """Edge-triggered: a ModeRequest acts when its value changes, FaultReset on 0 → 1.
@@ -1006,6 +1022,7 @@ class ControlLoop:
             b.ship_speed_kn = self.ship_speed_kn
             b.ccu_command_rad = self.ccu_command_rad
             b.ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
+            b.ccu_node_state = self.ccu_node_state
             b.setpoint_rad = self.setpoint_rad
             b.limit_rad = self.limit_rad
             b.overruns = self.overruns
@@ -1056,6 +1073,8 @@ class ControlLoop:
             "ship_speed_kn": round(s["ship_speed_kn"], 2),
             "ccu": {
                 "fresh": bool(s["ccu_fresh"]),
+                # its heartbeat's NodeState (OPERATIONAL until a heartbeat says otherwise)
+                "node_state": NODE_STATE_NAMES[s["ccu_node_state"]],
                 "command_deg": round(s["ccu_command_rad"] / DEG, 3),
                 "ignored": s["ccu_ignored"],
                 "lost": s["ccu_lost"],

@@ -95,6 +95,8 @@ class Conditions:
     ccu_command_fresh: bool = False
     ship_speed_kn: float = 0.0
     zero_speed_max_kn: float = 3.0
+    #: the CCU's heartbeat reports FAULT or STOPPING: its commands are not to be followed
+    ccu_faulted: bool = False
 
 
 def parse_mode(text: str) -> Mode:
@@ -156,6 +158,8 @@ class ModeMachine:
             return Decision(False, f"{self.mode.name} -> {target.name} is not allowed")
         if target is Mode.LOCAL and self.authority is not Authority.LOCAL:
             return Decision(False, "LOCAL mode needs LOCAL authority")
+        if target in (Mode.CONVENTIONAL, Mode.ZERO_SPEED) and cond.ccu_faulted:
+            return Decision(False, f"{target.name}: the CCU's heartbeat reports a fault")
         if target in (Mode.CONVENTIONAL, Mode.ZERO_SPEED) and not cond.ccu_command_fresh:
             return Decision(False, f"{target.name} needs a fresh CCU command")
         if target is Mode.ZERO_SPEED and cond.ship_speed_kn > cond.zero_speed_max_kn:

@@ -52,6 +52,7 @@ class Script:
     ccu_command_deg: float = 0.0
     ship_speed_kn: float = 0.0
     ccu_reset: int = 0
+    ccu_node_state: int | None = None  # CcuHeartbeat's NodeState every 100 ms (None: none)
 
 
 def with_raw_signal(layout: FrameLayout, payload: bytes, signal: str, raw: int) -> bytearray:
@@ -163,6 +164,8 @@ class Rig:
                         "FaultReset": s.ccu_reset,
                     },
                 )
+        if self.k % 100 == 0 and s.ccu_node_state is not None:
+            self._send("CcuHeartbeat", {"NodeState": s.ccu_node_state, "Uptime": self.k * 1e-3})
         self.k += 1
 
     def _send(self, name: str, sig: dict[str, float]) -> None:

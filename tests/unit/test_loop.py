@@ -1175,6 +1175,44 @@ def test_ccu_lost_while_following_parks() -> None:
     r.close()
 
 
+def test_a_ccu_whose_heartbeat_reports_a_fault_is_not_followed() -> None:
+    """Before: CcuHeartbeat was filtered away unread; a CCU reporting FAULT (or STOPPING)
+    kept steering the fin in CONVENTIONAL."""
+    from fincontroller.runtime.loop import NODE_FAULT, NODE_OPERATIONAL, NODE_STOPPING
+
+    r = ccu_rig()
+    r.script.ccu_node_state = NODE_OPERATIONAL
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.script.ccu_command_deg = 5.0
+    r.tick(120)
+    assert r.mode is Mode.CONVENTIONAL and r.status()["ccu"]["node_state"] == "OPERATIONAL"
+    r.script.ccu_node_state = NODE_FAULT
+    r.until(lambda: r.mode is not Mode.CONVENTIONAL, 101)  # with its next heartbeat
+    s = r.status()
+    assert r.mode is Mode.PARK and s["ccu"]["node_state"] == "FAULT" and s["ccu"]["lost"] == 1
+    lost = [f for e, f in r.events if e == "ccu_lost"]
+    assert lost[-1]["reason"] == "the CCU's heartbeat reports a fault"
+    # asked for again while it still reports the fault: refused, with that reason
+    r.script.ccu_mode = 0
+    r.tick(20)
+    refused = r.status()["refused_requests"]
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.PARK and r.status()["refused_requests"] == refused + 1
+    # STOPPING counts as well; OPERATIONAL again: followed again on a new request
+    r.script.ccu_node_state = NODE_STOPPING
+    r.tick(120)
+    assert r.status()["ccu"]["node_state"] == "STOPPING"
+    r.script.ccu_node_state = NODE_OPERATIONAL
+    r.tick(120)
+    r.script.ccu_mode = 0
+    r.tick(20)
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    r.close()
+
+
 def test_ccu_ignored_under_local_authority_and_ccu_reset() -> None:
     r = ccu_rig()
     assert r.request("authority", Authority.LOCAL).accepted

@@ -130,6 +130,15 @@ def test_operator_under_remote_authority_is_refused_the_mode_the_ccu_chose() -> 
     assert m.request_mode(Mode.STANDBY, Source.OPERATOR, OK).accepted  # stopping: always
 
 
+def test_a_ccu_reporting_a_fault_cannot_be_followed() -> None:
+    m = machine_in(Mode.STANDBY, Authority.REMOTE)
+    faulted = Conditions(ccu_command_fresh=True, ccu_faulted=True)
+    for target in (Mode.CONVENTIONAL, Mode.ZERO_SPEED):
+        d = m.request_mode(target, Source.CCU, faulted)
+        assert not d.accepted and "heartbeat reports a fault" in d.reason
+    assert m.request_mode(Mode.PARK, Source.CCU, faulted).accepted  # parking needs no CCU
+
+
 def test_guards() -> None:
     m = machine_in(Mode.STANDBY, Authority.REMOTE)
     d = m.request_mode(Mode.LOCAL, Source.OPERATOR, OK)

@@ -28,6 +28,7 @@ class FinServo:
         "_observe",
         "decimation",
         "fin_step_due",
+        "fin_steps_missed",
         "law",
         "pd",
         "swash_setpoint_rad",
@@ -58,6 +59,7 @@ class FinServo:
         self._count = 0
         self.swash_setpoint_rad = 0.0
         self.fin_step_due = True
+        self.fin_steps_missed = 0  # fin-step deadlines the last tick found passed (a gap)
 
     @property
     def telemetry(self) -> FinLoopTelemetry:
@@ -81,10 +83,27 @@ class FinServo:
         fin_angle_rad: float,
         swash_angle_rad: float,
         fin_fresh: bool = True,
+        ticks: int = 1,
     ) -> float:
         """One base tick; returns the servo-valve current [A]. ``fin_fresh`` False: no new
-        fin sample arrived this tick and ``fin_angle_rad`` is the held one."""
-        if self._count == 0:
+        fin sample arrived this tick and ``fin_angle_rad`` is the held one.
+
+        ``ticks`` > 1: the harness missed ``ticks`` − 1 base ticks before this one (a stall).
+        The fin steps stay on their grid of ``decimation`` base deadlines: the skipped ticks
+        advance the phase, and a fin-step deadline that fell into the gap is counted in
+        ``fin_steps_missed`` and the fin law runs on this tick instead (late, at once, not
+        up to ``decimation`` − 1 ticks later); the PD takes the gap as its time step.
+        Before, the phase counted executed ticks only, so a gap shifted every later fin step
+        and a fin step due in the gap waited for the shifted grid, uncounted."""
+        dec = self.decimation
+        phase = self._count  # this tick's place on the grid (0: a fin-step deadline)
+        missed = 0
+        if ticks > 1:
+            # fin-step deadlines among the skipped ticks (phases phase … phase + ticks − 2)
+            missed = (phase + ticks - 2) // dec - (phase - 1) // dec
+            phase = (phase + ticks - 1) % dec
+        self.fin_steps_missed = missed
+        if phase == 0 or missed:
             if fin_fresh or self._observe is None:
                 sp = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)
             else:
@@ -92,8 +111,7 @@ class FinServo:
             self.swash_setpoint_rad = sp
         elif self._observe is not None:
             self._observe(fin_angle_rad, swash_angle_rad, fin_fresh)
-        self._count += 1
-        if self._count >= self.decimation:
-            self._count = 0
+        phase += 1
+        self._count = 0 if phase >= dec else phase
         self.fin_step_due = self._count == 0
-        return self.pd.step(self.swash_setpoint_rad, swash_angle_rad)
+        return self.pd.step(self.swash_setpoint_rad, swash_angle_rad, ticks)

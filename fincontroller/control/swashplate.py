@@ -43,16 +43,28 @@ class SwashplatePD:
         self._e_prev = error_rad
         self.output_a = 0.0
 
-    def step(self, setpoint_rad: float, swash_angle_rad: float) -> float:
+    def step(self, setpoint_rad: float, swash_angle_rad: float, ticks: int = 1) -> float:
         """One base tick of eq. 39: the valve current [A]. A non-finite set-point or angle
         gives a neutral valve (0 A) and leaves the state as it was, so that one bad sample
-        does not stay in the derivative; the harness counts and faults it."""
+        does not stay in the derivative; the harness counts and faults it.
+
+        ``ticks`` > 1: that many base periods passed since the last step (the loop missed
+        ticks): the error difference is taken over ``ticks``·T_s and the filter memory
+        decays by β_cs^ticks, the exact result for an error that moved linearly over the
+        gap. Divided by one T_s instead, a 40 ms stall put a 17-fold derivative kick on the
+        valve (full reverse current for two ticks)."""
         g = self.gains
         e = setpoint_rad - swash_angle_rad
         if not math.isfinite(e):
             self.output_a = 0.0
             return 0.0
-        self._d = g.beta * self._d + g.kd_a_s_per_rad * (1.0 - g.beta) * (e - self._e_prev) / g.ts_s
+        if ticks == 1:
+            de_dt = (e - self._e_prev) / g.ts_s
+            self._d = g.beta * self._d + g.kd_a_s_per_rad * (1.0 - g.beta) * de_dt
+        else:
+            decay = g.beta**ticks
+            slope = (e - self._e_prev) / (ticks * g.ts_s)
+            self._d = decay * self._d + g.kd_a_s_per_rad * (1.0 - decay) * slope
         self._e_prev = e
         u = g.kp_a_per_rad * e + self._d
         lim = g.current_limit_a

@@ -53,6 +53,9 @@ from fincontroller.service_config import ServiceConfig, speed_limit_rad, supervi
 
 DEG = math.pi / 180.0
 MAX_FRAMES_PER_TICK = 64
+#: after missed ticks up to this many ticks' worth of frames are read at once (64 × 64 =
+#: 4096: a 1.8 s backlog of the loop's inputs, ≈ 2.2 frames a ms)
+MAX_CATCHUP_FACTOR = 64
 STATUS_WINDOW = 1000  # ticks over which status reports lateness percentiles
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
@@ -302,6 +305,7 @@ class ControlLoop:
         self._counters = CounterMonitor()
         self._last_any: dict[int, int] = {}
         self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
+        self._skipped_ticks = 0  # deadlines missed since the last tick ran
         self._bus_errors_logged = 0  # the bus's error count in the last bus_errors event
         self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         self._silence_ns = {
@@ -450,6 +454,19 @@ class ControlLoop:
         self.lateness.add(late)
         if late > self.lateness_max_ns:
             self.lateness_max_ns = late
+        overslept = late >= period
+        if overslept:
+            # Woke up after later deadlines had passed as well (the thread was not run):
+            # only the newest of them runs, now; the others are missed, and the oversleep
+            # counts as an overrun like a tick that ran long. Before, the stale tick ran
+            # late and the next one at once after it: two steps in no time, each taken
+            # for one period by the PD and the law.
+            skip = late // period
+            self.missed_ticks += skip
+            self._skipped_ticks += skip
+            deadline += skip * period
+            self.overruns += 1
+            self.overruns_in_row += 1
         try:
             self.step(start, deadline)
         except Exception as exc:  # the real-time thread must not die: neutral, FAULT, go on
@@ -463,8 +480,9 @@ class ControlLoop:
             if end > deadline + period:  # drop deadlines already missed entirely
                 skip = (end - deadline) // period
                 self.missed_ticks += skip
+                self._skipped_ticks += skip
                 deadline += skip * period
-        else:
+        elif not overslept:  # (an oversleep is this tick's overrun: the streak goes on)
             self.overruns_in_row = 0
         return deadline
 
@@ -534,9 +552,13 @@ class ControlLoop:
         x.now_ns = now
         self.ticks += 1
         self.last_tick_ns = now
+        # base periods since the last tick: 1, or more after missed ticks (the servo's PD and
+        # its fin-step grid take the gap into account)
+        elapsed = self._skipped_ticks + 1
+        self._skipped_ticks = 0
         if not self.bus.healthy and self._reconnect_nowait is not None:
             self._reconnect_nowait()  # adopts a bus the worker has reopened; never blocks
-        self._receive(now)
+        self._receive(now, elapsed)
         # An implausible fin sample (beyond the sensor's range, or faster than the fin can
         # move: supervision's fin_out_of_range, 3 in a row trip) is not fed to the law: it
         # gets the last plausible one, held, as on a tick without a frame. Judged before the
@@ -573,10 +595,11 @@ class ControlLoop:
                 servo.reset(fin, swash)
                 self._servo_running = True
                 self._safe_running = False
+                elapsed = 1  # a fresh start: no gap for it to bridge
             try:
                 if servo.fin_step_due:
                     t0 = self.clock.monotonic_ns()
-                    valve = servo.tick(cmd, fin, swash, fin_fresh)
+                    valve = servo.tick(cmd, fin, swash, fin_fresh, elapsed)
                     t1 = self.clock.monotonic_ns()
                     self.fin_step.add(t1 - t0)
                     if t1 > deadline + self.fin_period_ns:
@@ -587,7 +610,10 @@ class ControlLoop:
                 else:
                     # a law's observer (ObservingLaw) takes only news: a tick without a new
                     # fin sample is predicted, not corrected on the held value
-                    valve = servo.tick(cmd, fin, swash, fin_fresh)
+                    valve = servo.tick(cmd, fin, swash, fin_fresh, elapsed)
+                # fin-step deadlines that fell into a gap of missed ticks (the law ran on
+                # this tick instead, late)
+                self.fin_deadline_misses += servo.fin_steps_missed
             except Exception as exc:  # a raising law is a non-finite output: trip, neutral
                 valve = math.nan
                 self.servo_errors += 1
@@ -716,7 +742,12 @@ class ControlLoop:
         self._safe_running = False
         return 0.0, 0
 
-    def _receive(self, now: int) -> None:
+    def _receive(self, now: int, elapsed: int = 1) -> None:
+        """Decode this tick's frames. After missed ticks (``elapsed`` > 1) the frames that
+        queued up meanwhile are all read now (up to ``elapsed`` ticks' worth), so that the
+        newest sample is this tick's; before, 64 a tick were read oldest first, and after a
+        300 ms stall the law ran for nine ticks on samples up to 15° old, each taken as new
+        (and a sensor that died in the stall timed out only once the backlog was read)."""
         x = self.x
         ids = self._ids
         fin_id, swash_id = ids["FinAngleSensor"], ids["SwashAngleSensor"]
@@ -724,7 +755,10 @@ class ControlLoop:
         counters = self._counters
         decode = self._decoder.decode_into  # values into a list per message: no dict a frame
         i_fin, i_swash = self._i_fin, self._i_swash
-        for msg in self.bus.drain(MAX_FRAMES_PER_TICK, self._rx):
+        limit = MAX_FRAMES_PER_TICK
+        if elapsed > 1:
+            limit *= elapsed if elapsed < MAX_CATCHUP_FACTOR else MAX_CATCHUP_FACTOR
+        for msg in self.bus.drain(limit, self._rx):
             fid = msg.arbitration_id
             try:
                 v = decode(msg)

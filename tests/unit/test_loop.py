@@ -995,24 +995,105 @@ def test_overrun_streak(rig: Rig) -> None:
 
 
 def test_missed_ticks_and_late_fin_steps_are_counted() -> None:
-    """A wake-up 3.5 ms late misses the two deadlines it slept through (counted, skipped,
-    not run late); wake-ups 6 ms late make fin steps end beyond their 5 ms period. Before,
-    no test read either counter (removing the increments passed)."""
+    """A wake-up 3.5 ms late misses the three deadlines it slept through (counted, skipped,
+    not run late: the tick runs for the newest passed deadline); wake-ups 6 ms late make fin
+    steps end beyond their 5 ms period. Before, no test read either counter (removing the
+    increments passed), and the stale tick ran late with the next one right after it."""
     r = Rig(["supervision.overrun_trip_streak=1000"])
     active_rig(r, 5.0)
+    r.until(lambda: r.servo.fin_step_due, 10)
+    r.tick()  # the fin step; the next tick is phase 1 of 5
     before = r.status()["loop"]
-    r.clock.lag_ns = 3_500_000
+    r.clock.lag_ns = 3_500_000  # skips phases 1, 2, 3: no fin-step deadline among them
     r.tick(1)
     r.clock.lag_ns = 0
     r.tick(2)
     mid = r.status()["loop"]
-    assert mid["missed_ticks"] - before["missed_ticks"] == 2
+    assert mid["missed_ticks"] - before["missed_ticks"] == 3
     assert mid["fin_deadline_misses"] == before["fin_deadline_misses"] == 0
     r.clock.lag_ns = 6_000_000
     r.tick(10)  # at least one fin step among them
     r.clock.lag_ns = 0
     r.tick(2)
     assert r.status()["loop"]["fin_deadline_misses"] >= 1
+    r.close()
+
+
+def stall_in_the_sleep(rig: Rig, ms: int) -> None:
+    """The next sleep oversleeps by ``ms`` while the sensor node keeps sending (one node
+    step per ms: its frames queue up as on a real bus)."""
+    armed = [True]
+
+    def hook(deadline: int) -> None:
+        if armed[0]:
+            armed[0] = False
+            for _ in range(ms):
+                rig._node(deadline)
+            rig.clock.now_ns += ms * 1_000_000
+
+    rig.clock.hooks.insert(0, hook)
+
+
+def test_after_a_stall_only_the_newest_deadline_runs() -> None:
+    """Before: after a 20 ms oversleep the stale deadline's tick ran 19 ms late and the
+    newest one at once after it, two ticks 0 ns apart (each a full period to the PD)."""
+    r = Rig()
+    active_rig(r, 5.0)
+    starts: list[tuple[int, int | None]] = []
+    step = r.loop.step
+
+    def traced(now: int, deadline: int | None = None) -> None:
+        starts.append((now, deadline))
+        step(now, deadline)
+
+    r.loop.step = traced  # type: ignore[method-assign]
+    before = r.status()["loop"]
+    r.tick()
+    stall_in_the_sleep(r, 20)
+    r.tick(3)
+    after = r.status()["loop"]
+    gaps = [b[0] - a[0] for a, b in itertools.pairwise(starts)]
+    assert gaps == [20_000_000, 1_000_000, 1_000_000]  # the stale ticks did not run
+    assert all(now == deadline for now, deadline in starts)  # each on its (newest) deadline
+    assert after["missed_ticks"] - before["missed_ticks"] == 19
+    assert after["overruns"] - before["overruns"] == 1
+    # 19 skipped base deadlines hold 3 or 4 fin-step deadlines (by phase): all counted
+    assert after["fin_deadline_misses"] - before["fin_deadline_misses"] in (3, 4)
+    r.close()
+
+
+def test_after_a_stall_the_valve_gets_no_derivative_kick() -> None:
+    """The PD takes the gap as its time step. Before, a 40 ms stall in a 20° move divided the
+    error's change over 40 ms by 1 ms: a derivative term of −40.6 mA (the current limit is
+    10 mA), against −2.3 mA with the real time step."""
+    r = Rig()
+    active_rig(r)
+    assert r.request("setpoint", 20.0 * DEG).accepted
+    r.tick(30)
+    pd = r.servo.pd
+    stall_in_the_sleep(r, 40)
+    e_before = pd._e_prev
+    r.tick()
+    gap_s = 40 * 1e-3
+    g = pd.gains
+    slope = (pd._e_prev - e_before) / gap_s
+    assert abs(pd._d) <= abs(g.kd_a_s_per_rad * slope) + 1e-4  # no more than the real rate
+    assert abs(pd._d) < 0.005
+    r.close()
+
+
+def test_after_a_stall_the_law_gets_the_newest_sample_not_the_backlog() -> None:
+    """Before: after a 300 ms stall the ~660 queued frames were read 64 a tick, oldest first,
+    each stamped with the reading tick: the law ran for 9 ticks on samples up to 15° old."""
+    r = Rig()
+    active_rig(r)
+    assert r.request("setpoint", 30.0 * DEG).accepted
+    r.tick(20)
+    stall_in_the_sleep(r, 300)
+    r.tick()
+    sent = r.plant.fin  # the plant moved on in the stall; its newest frame is this angle
+    assert r.loop.fin_rad == pytest.approx(sent, abs=0.01 * DEG)
+    assert r.bus.drain(64) == []  # nothing left over
     r.close()
 
 

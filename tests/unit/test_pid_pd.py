@@ -70,6 +70,57 @@ def test_pd_proportional_and_incomplete_derivative():
     assert u1 - 0.1 == pytest.approx(0.5 * (u0 - 0.1))
 
 
+@pytest.mark.parametrize("ticks", [2, 5, 40])
+def test_pd_across_a_gap_equals_the_ticks_of_a_linearly_moving_error(ticks: int) -> None:
+    """``step(…, ticks=n)``: the derivative over n·T_s, the filter decayed by β^n — what n
+    ticks would have given with the error moving linearly over the gap. Before, the whole
+    change was divided by one T_s: after 40 ms a 17-fold kick (full reverse valve)."""
+    gains = SwashPdGains(1.0, 0.01, 0.5, 0.001, current_limit_a=100.0)
+    gap, ref = SwashplatePD(gains), SwashplatePD(gains)
+    for pd in (gap, ref):
+        pd.reset()
+        pd.step(0.1, 0.0)
+    e0, e1 = 0.1, -0.3
+    u_gap = gap.step(e1, 0.0, ticks)
+    for k in range(1, ticks + 1):
+        u_ref = ref.step(e0 + (e1 - e0) * k / ticks, 0.0)
+    assert u_gap == pytest.approx(u_ref, rel=1e-12)
+    assert gap.step(e1, 0.0) == pytest.approx(ref.step(e1, 0.0), rel=1e-12)
+
+
+def test_fin_servo_keeps_its_fin_steps_on_the_grid_across_missed_ticks() -> None:
+    """Fin steps every 5 base deadlines; a gap of missed ticks advances the phase, a fin-step
+    deadline inside the gap is counted and the law runs on the tick after it. Before, the
+    phase counted executed ticks only: every later fin step shifted by the gap."""
+    cfg = load_controller_config()
+    inner = build_fin_servo("pid1", cfg)
+    steps: list[int] = []
+
+    class RecordingLaw:
+        name, ts_s, telemetry = "record", inner.law.ts_s, inner.law.telemetry
+
+        def reset(self, fin, swash):
+            inner.law.reset(fin, swash)
+
+        def step(self, *a):
+            steps.append(now[0])
+            return inner.law.step(*a)
+
+    servo = FinServo(RecordingLaw(), inner.pd)
+    servo.reset(0.0, 0.0)
+    now = [0]  # the base tick being run
+    servo.tick(0.1, 0.0, 0.0)  # tick 0: a fin step
+    missed = []
+    for now[0], ticks in [(1, 1), (2, 1), (4, 2), (5, 1), (9, 4), (10, 1), (17, 7), (18, 1)]:
+        servo.tick(0.1, 0.0, 0.0, True, ticks)
+        missed.append(servo.fin_steps_missed)
+    for now[0] in range(19, 31):
+        servo.tick(0.1, 0.0, 0.0)
+    # on the grid (0, 5, 10, 20, 25, 30); 15 fell into the gap 11…16: the law ran at 17
+    assert steps == [0, 5, 10, 17, 20, 25, 30]
+    assert missed == [0, 0, 0, 0, 0, 0, 1, 0]
+
+
 def test_pd_output_clipped_to_rated_current():
     pd = SwashplatePD(SwashPdGains(1.0, 0.0, 0.0, 0.001, current_limit_a=0.01))
     assert pd.step(1.0, 0.0) == 0.01

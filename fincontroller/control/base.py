@@ -43,8 +43,11 @@ class FinAngleLaw(Protocol):
     ts_s: float
     telemetry: FinLoopTelemetry
 
-    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
-        """Start from rest at the given measured angles (bumpless)."""
+    def reset(
+        self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
+    ) -> None:
+        """Start at the given measured angles, the fin moving at ``fin_rate_rad_s`` (0: at
+        rest; e.g. estimated from the last fin samples), bumpless."""
         ...
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:

@@ -164,12 +164,14 @@ class NonlinearEso:
             ]
         )
 
-    def reset(self, x1: float, u: float = 0.0) -> None:
-        """Start at rest at angle ``x1``; d̂ balances the applied swashplate ``u`` (bumpless)."""
+    def reset(self, x1: float, u: float = 0.0, x2: float = 0.0) -> None:
+        """Start at angle ``x1``, moving steadily at ``x2`` (0: at rest), with the applied
+        swashplate ``u``: x̂3 = 0 and d̂ = a2·x2 − b·u, the disturbance that holds that
+        steady state in eq. 17 (at rest it balances the swashplate: bumpless)."""
         self.x1 = x1
-        self.x2 = 0.0
+        self.x2 = x2
         self.x3 = 0.0
-        self.d = -self.b * u
+        self.d = self.a2 * x2 - self.b * u
 
     def predict(self, u: float) -> None:
         """The model part of eq. 30 over one period with applied swashplate ``u``."""

@@ -205,12 +205,22 @@ class EsoMpcLaw:
         c = math.cos(fin_angle_rad)
         return c if c > self._cos_floor else self._cos_floor
 
-    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+    def reset(
+        self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
+    ) -> None:
+        """Start at the measured angles; with ``fin_rate_rad_s`` the fin is moving (a
+        restart mid-motion, e.g. after a short STANDBY with the swashplate still out): the
+        planner and the observer start at that rate, clipped to the planner's rate clamp.
+        Started at rest instead, a restart at 29° of swashplate and ≈ 70°/s overshot a
+        0 → 40° step by 7 % (and drove a ±43° one into the 45° stop)."""
         s = self.mpc.spec
         u0 = min(max(swash_angle_rad, s.u_min), s.u_max) if math.isfinite(swash_angle_rad) else 0.0
         x1 = fin_angle_rad if math.isfinite(fin_angle_rad) else 0.0
         self._inv_c_prev = 1.0 / self._cos_of(x1)
-        self.td.reset(x1, 0.0)
+        lim = self.td.rate_limit_at(x1)
+        w0 = fin_rate_rad_s if math.isfinite(fin_rate_rad_s) else 0.0
+        w0 = lim if w0 > lim else (-lim if w0 < -lim else w0)
+        self.td.reset(x1, w0)
         self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
         self._cmd_steps = self._cmd_interval = 0
@@ -219,13 +229,13 @@ class EsoMpcLaw:
             self.approach.reset()
         self._xr_valid = False
         self._u_app_prev = u0
-        self.eso.reset(x1, u0 * self._inv_c_prev)
+        self.eso.reset(x1, u0 * self._inv_c_prev, w0)
         # the reset state stands for the tick before the first fin step: that step predicts
         # its own sub-step only, as with the ESO at Ts
         self._observed = self.observer_substeps - 1
         self._u_in = u0 * self._inv_c_prev
         self._u_prev = u0
-        self._xp1, self._xp2, self._xp3 = x1, 0.0, 0.0
+        self._xp1, self._xp2, self._xp3 = x1, w0, 0.0
         self._sp = u0 * self._inv_c_prev
         self._d_prev = self.eso.d
         sv = self.solver

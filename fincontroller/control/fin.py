@@ -69,9 +69,12 @@ class FinServo:
     def base_ts_s(self) -> float:
         return self.pd.gains.ts_s
 
-    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
-        """Bumpless start from the measured state; the next tick runs the fin law."""
-        self.law.reset(fin_angle_rad, swash_angle_rad)
+    def reset(
+        self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
+    ) -> None:
+        """Bumpless start from the measured state (the fin moving at ``fin_rate_rad_s``: a
+        restart mid-motion); the next tick runs the fin law."""
+        self.law.reset(fin_angle_rad, swash_angle_rad, fin_rate_rad_s)
         self.pd.reset(0.0)
         self._count = 0
         self.fin_step_due = True

@@ -67,7 +67,10 @@ class FinPid:
         self._d = 0.0
         self._e_prev = 0.0
 
-    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+    def reset(
+        self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
+    ) -> None:
+        # (the rate is not needed: the PID's derivative restarts from the first error)
         self._sum = 0.0
         self._d = 0.0
         self._e_prev = 0.0

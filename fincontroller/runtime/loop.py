@@ -57,6 +57,10 @@ MAX_FRAMES_PER_TICK = 64
 #: 4096: a 1.8 s backlog of the loop's inputs, ≈ 2.2 frames a ms)
 MAX_CATCHUP_FACTOR = 64
 STATUS_WINDOW = 1000  # ticks over which status reports lateness percentiles
+#: fin samples this far apart give the rate a servo (re)start begins with; older than
+#: RATE_MAX_AGE_NS they give none (rate 0)
+RATE_WINDOW_NS = 10_000_000
+RATE_MAX_AGE_NS = 50_000_000
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
 
@@ -306,6 +310,9 @@ class ControlLoop:
         self._last_any: dict[int, int] = {}
         self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
         self._skipped_ticks = 0  # deadlines missed since the last tick ran
+        # plausible fin samples ≥ RATE_WINDOW_NS apart (time, angle): the rate at a start
+        self._rate_anchor_ns = self._rate_prev_ns = -(1 << 62)
+        self._rate_anchor = self._rate_prev = 0.0
         self._bus_errors_logged = 0  # the bus's error count in the last bus_errors event
         self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         self._silence_ns = {
@@ -567,6 +574,10 @@ class ControlLoop:
         fin_fresh = x.fin_new
         if self.sup.judge_fin_sample(x):
             self._fin_for_law = fin
+            if fin_fresh and now - self._rate_anchor_ns >= RATE_WINDOW_NS:
+                # two plausible samples ≥ 10 ms apart: the fin's rate at a servo start
+                self._rate_prev_ns, self._rate_prev = self._rate_anchor_ns, self._rate_anchor
+                self._rate_anchor_ns, self._rate_anchor = now, fin
         elif math.isfinite(self._fin_for_law):
             fin, fin_fresh = self._fin_for_law, False
         if self.requests:
@@ -592,7 +603,7 @@ class ControlLoop:
         if active:
             cmd = self._command(mode)
             if not self._servo_running:
-                servo.reset(fin, swash)
+                servo.reset(fin, swash, self._fin_rate(now, fin))
                 self._servo_running = True
                 self._safe_running = False
                 elapsed = 1  # a fresh start: no gap for it to bridge
@@ -817,6 +828,15 @@ class ControlLoop:
                 self._ccu_request(int(v[i_mode]), int(v[i_reset]))
             else:  # CcuHeartbeat
                 self.ccu_node_state = int(v[self._i_ccu_state])
+
+    def _fin_rate(self, now: int, fin: float) -> float:
+        """The fin's rate [rad/s] from the last plausible samples (10–20 ms back), for a
+        servo start mid-motion; 0 without a recent enough sample."""
+        t0 = self._rate_prev_ns
+        dt = now - t0
+        if t0 < 0 or not 0 < dt <= RATE_MAX_AGE_NS or not math.isfinite(fin):
+            return 0.0
+        return (fin - self._rate_prev) / (dt * 1e-9)
 
     def _log_bus_errors(self, now: int, errors: int) -> None:
         """A ``bus_errors`` event with the bus's counters (at most one a second)."""

@@ -775,7 +775,9 @@ class StubLaw:
         self.output = 0.0
         self.failures = 0
 
-    def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+    def reset(
+        self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
+    ) -> None:
         self.telemetry.qp_failures_in_row = 0
 
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
@@ -1362,6 +1364,35 @@ def test_bumpless_entry_to_local_starts_at_the_fin(rig: Rig) -> None:
     rig.request("authority", Authority.LOCAL)
     assert rig.request("mode", Mode.LOCAL).accepted
     assert rig.loop.setpoint_rad == pytest.approx(7.0 * DEG, abs=0.01)
+
+
+def test_a_servo_start_gets_the_fins_rate_from_its_samples(rig: Rig, monkeypatch) -> None:
+    """Entering an active mode while the fin moves (e.g. after a short STANDBY with the
+    swashplate still out) starts the servo with the fin's rate (tests/sim/test_restart.py:
+    started at rest the MPC overshot by 7 %); from rest, with rate 0."""
+    calls: list[tuple[float, float, float]] = []
+    reset = FinServo.reset
+
+    def recording(self, fin, swash, rate=0.0):
+        calls.append((fin, swash, rate))
+        reset(self, fin, swash, rate)
+
+    monkeypatch.setattr(FinServo, "reset", recording)
+    rig.to_standby()
+    assert rig.request("authority", Authority.LOCAL).accepted
+    assert rig.request("mode", Mode.PARK).accepted
+    assert calls[-1][2] == 0.0  # at rest
+    assert rig.request("mode", Mode.STANDBY).accepted
+    for _ in range(30):  # the fin moves at 40°/s
+        rig.plant.fin += 0.04 * DEG
+        rig.tick()
+    from fincontroller.runtime.loop import Request
+
+    rig.loop.submit(Request("mode", Mode.LOCAL))
+    rig.plant.fin += 0.04 * DEG
+    rig.tick()
+    assert rig.mode is Mode.LOCAL
+    assert calls[-1][2] == pytest.approx(40.0 * DEG, rel=0.02)
 
 
 def test_bumpless_entry_to_local_ignores_an_implausible_sample(rig: Rig) -> None:

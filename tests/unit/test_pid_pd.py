@@ -99,8 +99,8 @@ def test_fin_servo_keeps_its_fin_steps_on_the_grid_across_missed_ticks() -> None
     class RecordingLaw:
         name, ts_s, telemetry = "record", inner.law.ts_s, inner.law.telemetry
 
-        def reset(self, fin, swash):
-            inner.law.reset(fin, swash)
+        def reset(self, fin, swash, rate=0.0):
+            inner.law.reset(fin, swash, rate)
 
         def step(self, *a):
             steps.append(now[0])
@@ -172,8 +172,8 @@ def test_fin_servo_runs_law_every_fifth_tick():
     class CountingLaw:
         name, ts_s, telemetry = "count", inner.law.ts_s, inner.law.telemetry
 
-        def reset(self, fin, swash):
-            inner.law.reset(fin, swash)
+        def reset(self, fin, swash, rate=0.0):
+            inner.law.reset(fin, swash, rate)
 
         def step(self, *a):
             calls.append(a)
@@ -198,7 +198,7 @@ def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
         name, ts_s, telemetry = "obs", inner.law.ts_s, inner.law.telemetry
         observer_substeps = 5
 
-        def reset(self, fin, swash):
+        def reset(self, fin, swash, rate=0.0):
             pass
 
         def step(self, cmd, fin, swash, fin_fresh=True):

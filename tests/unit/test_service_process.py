@@ -409,7 +409,9 @@ def test_a_crash_before_the_first_tick_still_sends_the_valve_neutral() -> None:
             self.ts_s = ts_s
             self.telemetry = FinLoopTelemetry()
 
-        def reset(self, fin_angle_rad: float, swash_angle_rad: float) -> None:
+        def reset(
+            self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
+        ) -> None:
             pass
 
         def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:

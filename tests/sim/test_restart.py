@@ -1,0 +1,64 @@
+"""A servo restart mid-motion: the valve neutral for 30 ms (a short STANDBY, the swashplate
+holding its angle, the fin coasting on the pump's flow), then ``servo.reset`` with the
+measured angles and the fin's rate from its samples, as the daemon does on re-entering an
+active mode. Before the rate was passed, the MPC restarted as if at rest: 7.2 % overshoot on
+0 → 40° and 0.47 s on the 45° stop on ±43°, where the PIDs were unaffected."""
+
+from __future__ import annotations
+
+import pytest
+
+from fincontroller.control.registry import build_fin_servo
+from fincontroller.controller_config import load_controller_config
+from hil.sim import simulate
+
+GAP_TICKS = 30
+
+
+class NeutralGap:
+    """Wraps a FinServo: ticks ``k0`` … ``k0`` + 30 give 0 A; then a reset with the rate of
+    the last 10 ms of fin samples (or 0 with ``with_rate`` False)."""
+
+    def __init__(self, servo, k0: int, with_rate: bool = True) -> None:
+        self.servo, self.k0, self.with_rate = servo, k0, with_rate
+        self.k = 0
+        self.fin: list[float] = []
+
+    base_ts_s = property(lambda self: self.servo.base_ts_s)
+    telemetry = property(lambda self: self.servo.telemetry)
+    swash_setpoint_rad = property(lambda self: self.servo.swash_setpoint_rad)
+
+    def reset(self, fin: float, swash: float) -> None:
+        self.servo.reset(fin, swash)
+
+    def tick(self, command: float, fin: float, swash: float) -> float:
+        k = self.k
+        self.k += 1
+        self.fin.append(fin)
+        if self.k0 <= k < self.k0 + GAP_TICKS:
+            return 0.0
+        if k == self.k0 + GAP_TICKS:
+            rate = (fin - self.fin[-11]) / 0.010 if self.with_rate else 0.0
+            self.servo.reset(fin, swash, rate)
+        return self.servo.tick(command, fin, swash)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "k0"), [("step-0-40", 300), ("step-0-40", 500), ("step-m43-43", 1000)]
+)
+def test_mpc_restarted_mid_motion_with_the_fins_rate_does_not_overshoot(
+    scenario: str, k0: int
+) -> None:
+    cfg = load_controller_config()
+    servo = NeutralGap(build_fin_servo("mpc", cfg), k0)
+    m = simulate(scenario, "mpc", controller_config=cfg, servo=servo).metrics
+    assert m["overshoot_pct"] <= 0.5 and m["limit_contact_s"] == 0.0, m
+    assert m["max_abs_angle_deg"] < 44.0
+
+
+def test_restarted_as_if_at_rest_it_overshoots() -> None:
+    """The mechanism the rate removes (so the test above cannot pass for another reason)."""
+    cfg = load_controller_config()
+    servo = NeutralGap(build_fin_servo("mpc", cfg), 300, with_rate=False)
+    m = simulate("step-0-40", "mpc", controller_config=cfg, servo=servo).metrics
+    assert m["overshoot_pct"] > 5.0

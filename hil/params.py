@@ -162,7 +162,7 @@ def _check_consistency(p: PlantParams) -> None:
         )
     if p.circuit.charge_pressure_pa >= p.circuit.relief_pressure_pa:
         raise ConfigError("circuit.charge_pressure_pa: must be below the relief pressure")
-    _check_swashplate_step(p)
+    _check_integration_step(p)
 
 
 #: explicit Euler's stability limit on a decay mode (and symplectic Euler's on an
@@ -170,25 +170,45 @@ def _check_consistency(p: PlantParams) -> None:
 STEP_RATE_LIMIT = 1.5
 
 
-def _check_swashplate_step(p: PlantParams) -> None:
-    """Refuse a swashplate stage the explicit integration cannot follow at ``step_s``.
+def _check_integration_step(p: PlantParams) -> None:
+    """Refuse parameters whose fastest modes the explicit integration cannot follow.
 
-    The control pressure of eq. 2 decays at 4β(K_sc + C_stc)/V_st, and the piston mass on the
-    oil column (eq. 2–3) rings at √(4β·A_s²/(V_st·m_s)); with step × rate beyond about 2 the
-    update diverges, is clamped at the control pressure and flips sign every step, so the
-    swashplate stops moving without a word (K_sc = 1e-9, inside its range, froze the fin).
+    Swashplate stage: the control pressure of eq. 2 decays at 4β(K_sc + C_stc)/V_st, the
+    piston mass on the oil column (eq. 2–3) rings at √(4β·A_s²/(V_st·m_s)) and its velocity
+    decays at b_sc/m_s. Closed circuit: a line's pressure relaxes through its check valve at
+    β·K_chk/V and through the relief at β·K_rel/V (V at the end of the stroke, the smallest).
+    Fin at the mechanical stop: it rings at √(k_stop/J), its velocity decays at c_stop/J.
+    With step × rate beyond about 2 an update diverges (the swashplate froze with K_sc =
+    1e-9; b_sc/m_s 3.3 per step drove the swashplate at 32 m/s) or chatters (a 0.2 l line:
+    p_A between 1.47 and 1.78 MPa instead of 1.50), or the stop creates energy (c_stop/J 3.3
+    per step: a 1 rad/s impact rebounded at 2.3 rad/s). At the defaults the largest is the
+    check valve, 0.93 per step.
     """
     s, dt, beta = p.swashplate, p.integration.step_s, p.fluid.bulk_modulus_pa
     k_st = 4.0 * beta / s.total_volume_m3
-    decay = k_st * (s.valve_pressure_coefficient + s.leakage)
-    ringing = math.sqrt(k_st * s.piston_area_m2**2 / s.mass_kg)
-    for what, rate in (
-        ("the control-pressure decay 4β(K_sc + C_stc)/V_st", decay),
-        ("the piston's oil-column frequency √(4β·A_s²/(V_st·m_s))", ringing),
-    ):
+    c = p.circuit
+    y_end = p.rocker.arm_m * math.sin(math.radians(p.rocker.stop_deg))
+    v_line = c.line_volume_m3 + max(0.0, p.cylinder_area_m2 * (p.cylinder.stroke_m / 2.0 - y_end))
+    j = p.fin.inertia_kg_m2
+    for group, what, rate in (
+        ("swashplate", "the control-pressure decay 4β(K_sc + C_stc)/V_st",
+         k_st * (s.valve_pressure_coefficient + s.leakage)),
+        ("swashplate", "the piston's oil-column frequency √(4β·A_s²/(V_st·m_s))",
+         math.sqrt(k_st * s.piston_area_m2**2 / s.mass_kg)),
+        ("swashplate", "the piston's velocity decay b_sc/m_s",
+         s.viscous_damping_ns_per_m / s.mass_kg),
+        ("circuit", "a line's check-valve relaxation β·K_chk/V_line",
+         beta * c.check_valve_conductance / v_line),
+        ("circuit", "a line's relief relaxation β·K_rel/V_line",
+         beta * c.relief_conductance / v_line),
+        ("rocker", "the fin's frequency on the stop √(k_stop/J)",
+         math.sqrt(p.rocker.stop_stiffness_nm_per_rad / j)),
+        ("rocker", "the fin's velocity decay on the stop c_stop/J",
+         p.rocker.stop_damping_nms_per_rad / j),
+    ):  # fmt: skip
         if dt * rate > STEP_RATE_LIMIT:
             raise ConfigError(
-                f"swashplate: {what} is {rate:.4g} 1/s, too fast for integration.step_s "
+                f"{group}: {what} is {rate:.4g} 1/s, too fast for integration.step_s "
                 f"{dt:g} s (step × rate {dt * rate:.3g} > {STEP_RATE_LIMIT}); use a step of at "
-                f"most {STEP_RATE_LIMIT / rate:.3g} s, or other swashplate/fluid parameters"
+                f"most {STEP_RATE_LIMIT / rate:.3g} s, or other parameters"
             )

@@ -208,6 +208,16 @@ def test_disabled_valve_driver_swivels_the_pump_to_zero():
             "oil-column frequency",  # (its decay, 1.44 per step, is still inside the limit)
         ),
         (["swashplate.total_volume_m3=1e-5", "swashplate.mass_kg=0.1"], "oil-column frequency"),
+        # the reviews of 2026-12-25: accepted before, and integrated wrongly
+        (
+            ["swashplate.viscous_damping_ns_per_m=1e5", "swashplate.mass_kg=3"],
+            "velocity decay b_sc/m_s",
+        ),
+        (["circuit.line_volume_m3=2e-4"], "check-valve relaxation"),
+        (
+            ["rocker.stop_damping_nms_per_rad=1e7", "fin.inertia_kg_m2=300"],
+            "velocity decay on the stop",
+        ),
     ],
 )
 def test_a_swashplate_stage_too_stiff_for_the_step_is_refused(

@@ -57,10 +57,14 @@ MAX_FRAMES_PER_TICK = 64
 #: 4096: a 1.8 s backlog of the loop's inputs, ≈ 2.2 frames a ms)
 MAX_CATCHUP_FACTOR = 64
 STATUS_WINDOW = 1000  # ticks over which status reports lateness percentiles
-#: fin samples this far apart give the rate a servo (re)start begins with; older than
-#: RATE_MAX_AGE_NS they give none (rate 0)
-RATE_WINDOW_NS = 10_000_000
-RATE_MAX_AGE_NS = 50_000_000
+#: fin samples this far apart (up to twice) give the rate a servo (re)start begins with;
+#: older than RATE_MAX_AGE_NS they give none, and a rate below RATE_DEADBAND_RAD_S is taken
+#: as rest: on a still fin 0.02° of sensor noise and the 0.01° quantum read as up to
+#: ≈ 3.5°/s over 20 ms (7°/s over 10 ms, which perturbed starts from rest: a park overshoot
+#: of 0.47 % in a noisy seed); a restart mid-motion matters at tens of °/s
+RATE_WINDOW_NS = 20_000_000
+RATE_MAX_AGE_NS = 80_000_000
+RATE_DEADBAND_RAD_S = math.radians(5.0)
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
 
@@ -575,7 +579,7 @@ class ControlLoop:
         if self.sup.judge_fin_sample(x):
             self._fin_for_law = fin
             if fin_fresh and now - self._rate_anchor_ns >= RATE_WINDOW_NS:
-                # two plausible samples ≥ 10 ms apart: the fin's rate at a servo start
+                # two plausible samples ≥ 20 ms apart: the fin's rate at a servo start
                 self._rate_prev_ns, self._rate_prev = self._rate_anchor_ns, self._rate_anchor
                 self._rate_anchor_ns, self._rate_anchor = now, fin
         elif math.isfinite(self._fin_for_law):
@@ -830,13 +834,14 @@ class ControlLoop:
                 self.ccu_node_state = int(v[self._i_ccu_state])
 
     def _fin_rate(self, now: int, fin: float) -> float:
-        """The fin's rate [rad/s] from the last plausible samples (10–20 ms back), for a
-        servo start mid-motion; 0 without a recent enough sample."""
+        """The fin's rate [rad/s] from the last plausible samples (20–40 ms back), for a
+        servo start mid-motion; 0 without a recent enough sample or below the deadband."""
         t0 = self._rate_prev_ns
         dt = now - t0
         if t0 < 0 or not 0 < dt <= RATE_MAX_AGE_NS or not math.isfinite(fin):
             return 0.0
-        return (fin - self._rate_prev) / (dt * 1e-9)
+        rate = (fin - self._rate_prev) / (dt * 1e-9)
+        return rate if abs(rate) >= RATE_DEADBAND_RAD_S else 0.0
 
     def _log_bus_errors(self, now: int, errors: int) -> None:
         """A ``bus_errors`` event with the bus's counters (at most one a second)."""

@@ -17,7 +17,8 @@ GAP_TICKS = 30
 
 class NeutralGap:
     """Wraps a FinServo: ticks ``k0`` … ``k0`` + 30 give 0 A; then a reset with the rate of
-    the last 10 ms of fin samples (or 0 with ``with_rate`` False)."""
+    the last 20 ms of fin samples, as the daemon estimates it (or 0 with ``with_rate``
+    False)."""
 
     def __init__(self, servo, k0: int, with_rate: bool = True) -> None:
         self.servo, self.k0, self.with_rate = servo, k0, with_rate
@@ -38,7 +39,7 @@ class NeutralGap:
         if self.k0 <= k < self.k0 + GAP_TICKS:
             return 0.0
         if k == self.k0 + GAP_TICKS:
-            rate = (fin - self.fin[-11]) / 0.010 if self.with_rate else 0.0
+            rate = (fin - self.fin[-21]) / 0.020 if self.with_rate else 0.0
             self.servo.reset(fin, swash, rate)
         return self.servo.tick(command, fin, swash)
 

@@ -1383,7 +1383,7 @@ def test_a_servo_start_gets_the_fins_rate_from_its_samples(rig: Rig, monkeypatch
     assert rig.request("mode", Mode.PARK).accepted
     assert calls[-1][2] == 0.0  # at rest
     assert rig.request("mode", Mode.STANDBY).accepted
-    for _ in range(30):  # the fin moves at 40°/s
+    for _ in range(50):  # the fin moves at 40°/s
         rig.plant.fin += 0.04 * DEG
         rig.tick()
     from fincontroller.runtime.loop import Request

@@ -172,7 +172,7 @@ def format_status(s: dict[str, Any]) -> str:
         f"({'fresh' if s.get('ccu', {}).get('fresh') else 'absent'}"
         + (
             f", CCU {s['ccu']['node_state']}"
-            if s.get("ccu", {}).get("node_state", "OPERATIONAL") != "OPERATIONAL"
+            if s.get("ccu", {}).get("node_state") not in (None, "OPERATIONAL")
             else ""
         )
         + ")",

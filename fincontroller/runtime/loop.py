@@ -281,7 +281,7 @@ class ControlLoop:
         # what is known before the first tick publishes (status asked for at once: INIT, the
         # configured authority, not "?")
         self.board.mode = self.modes.mode
-        self.board.ccu_node_state = NODE_OPERATIONAL
+        self.board.ccu_node_state = -1  # no heartbeat yet
         self.board.authority = self.modes.authority
         self.requests: collections.deque[Request] = collections.deque()
         self.lateness = Ring(cfg.loop.history_ticks)
@@ -314,6 +314,7 @@ class ControlLoop:
         self._last_any: dict[int, int] = {}
         self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
         self._skipped_ticks = 0  # deadlines missed since the last tick ran
+        self._elapsed = 1  # base periods since the previous tick (this tick's)
         # plausible fin samples ≥ RATE_WINDOW_NS apart (time, angle): the rate at a start
         self._rate_anchor_ns = self._rate_prev_ns = -(1 << 62)
         self._rate_anchor = self._rate_prev = 0.0
@@ -362,6 +363,10 @@ class ControlLoop:
         # the CCU's own state from its heartbeat (NodeState; OPERATIONAL until one says
         # otherwise: a CCU that sends none is judged by its command frames alone)
         self.ccu_node_state = NODE_OPERATIONAL
+        self.ccu_hb_last_ns = -1
+        self._ccu_hb_timeout_ns = round(
+            cfg.supervision.sensor_timeout_cycles * codec.cycle_time_s("CcuHeartbeat") * 1e9
+        )
         self._ccu_mode_req = -1  # -1: no CCU frame since start (the first one only primes)
         self._ccu_reset = 0
         self.setpoint_rad = 0.0
@@ -486,8 +491,9 @@ class ControlLoop:
         self.tick_work.add(end - start)
         deadline += period
         if end > deadline:
-            self.overruns += 1
-            self.overruns_in_row += 1
+            if not overslept:  # at most one overrun a tick (the oversleep was counted)
+                self.overruns += 1
+                self.overruns_in_row += 1
             if end > deadline + period:  # drop deadlines already missed entirely
                 skip = (end - deadline) // period
                 self.missed_ticks += skip
@@ -565,7 +571,7 @@ class ControlLoop:
         self.last_tick_ns = now
         # base periods since the last tick: 1, or more after missed ticks (the servo's PD and
         # its fin-step grid take the gap into account)
-        elapsed = self._skipped_ticks + 1
+        self._elapsed = elapsed = self._skipped_ticks + 1
         self._skipped_ticks = 0
         if not self.bus.healthy and self._reconnect_nowait is not None:
             self._reconnect_nowait()  # adopts a bus the worker has reopened; never blocks
@@ -592,7 +598,7 @@ class ControlLoop:
         # CCU lost while following it: degrade to PARK (streamline and hold)
         # ... or reporting a fault of its own in its heartbeat (FAULT, STOPPING)
         ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
-        ccu_faulted = self.ccu_node_state >= NODE_FAULT
+        ccu_faulted = self._ccu_faulted(now)
         following = mode in (Mode.CONVENTIONAL, Mode.ZERO_SPEED)
         if (ccu_faulted or not ccu_fresh) and following and modes.fallback(Mode.PARK):
             self.ccu_lost += 1
@@ -676,7 +682,9 @@ class ControlLoop:
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)
         self._judged_ns = now
-        if bus_errors != self._bus_errors_logged and now >= self._bus_errors_log_due_ns:
+        if not x.bus_healthy:  # down: the bus fault tells; errors then are no news later
+            self._bus_errors_logged = bus_errors
+        elif bus_errors != self._bus_errors_logged and now >= self._bus_errors_log_due_ns:
             self._log_bus_errors(now, bus_errors)
         x.fin_new = False
         x.fin_samples = 0
@@ -748,10 +756,12 @@ class ControlLoop:
             )
             if trusted:
                 pd = self.servo.pd
+                ticks = self._elapsed
                 if not self._safe_running:
                     pd.reset(-swash)
                     self._safe_running = True
-                i = pd.step(0.0, swash)
+                    ticks = 1  # a fresh start: no gap for it to bridge
+                i = pd.step(0.0, swash, ticks)
                 if math.isfinite(i):
                     return i, 1
         self._safe_running = False
@@ -773,7 +783,10 @@ class ControlLoop:
         limit = MAX_FRAMES_PER_TICK
         if elapsed > 1:
             limit *= elapsed if elapsed < MAX_CATCHUP_FACTOR else MAX_CATCHUP_FACTOR
-        for msg in self.bus.drain(limit, self._rx):
+        rx = self.bus.drain(limit, self._rx)
+        if len(rx) > 1:
+            self._heartbeats_first(rx)
+        for msg in rx:
             fid = msg.arbitration_id
             try:
                 v = decode(msg)
@@ -832,6 +845,30 @@ class ControlLoop:
                 self._ccu_request(int(v[i_mode]), int(v[i_reset]))
             else:  # CcuHeartbeat
                 self.ccu_node_state = int(v[self._i_ccu_state])
+                self.ccu_hb_last_ns = now
+
+    def _heartbeats_first(self, rx: list[can.Message]) -> None:
+        """Move CcuHeartbeat frames to the front (in their order), so that a CcuCommand read
+        in the same tick is judged with the CCU's newest state. On the bus the command
+        (0x040) always wins arbitration over the heartbeat (0x701), so it was read first:
+        a mode request sent with the first OPERATIONAL heartbeat after a FAULT one was
+        refused, and, edge-triggered, never tried again."""
+        hb = self._ids["CcuHeartbeat"]
+        k = 0
+        for i in range(len(rx)):
+            if rx[i].arbitration_id == hb:
+                if i != k:
+                    rx.insert(k, rx.pop(i))
+                k += 1
+
+    def _ccu_faulted(self, now: int) -> bool:
+        """The CCU's heartbeat, within its timeout, reports FAULT or STOPPING (a stale one
+        says nothing: the CCU is then judged by its command frames alone)."""
+        return (
+            self.ccu_node_state >= NODE_FAULT
+            and self.ccu_hb_last_ns >= 0
+            and now - self.ccu_hb_last_ns <= self._ccu_hb_timeout_ns
+        )
 
     def _fin_rate(self, now: int, fin: float) -> float:
         """The fin's rate [rad/s] from the last plausible samples (20–40 ms back), for a
@@ -883,7 +920,7 @@ class ControlLoop:
     def _conditions(self) -> Conditions:
         now = self.x.now_ns
         fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
-        faulted = self.ccu_node_state >= NODE_FAULT
+        faulted = self._ccu_faulted(now)
         return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn, faulted)
 
     def _ccu_request(self, mode_req: int, reset: int) -> None:
@@ -1081,7 +1118,10 @@ class ControlLoop:
             b.ship_speed_kn = self.ship_speed_kn
             b.ccu_command_rad = self.ccu_command_rad
             b.ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
-            b.ccu_node_state = self.ccu_node_state
+            fresh_hb = self.ccu_hb_last_ns >= 0 and now - self.ccu_hb_last_ns <= (
+                self._ccu_hb_timeout_ns
+            )
+            b.ccu_node_state = self.ccu_node_state if fresh_hb else -1
             b.setpoint_rad = self.setpoint_rad
             b.limit_rad = self.limit_rad
             b.overruns = self.overruns
@@ -1132,8 +1172,10 @@ class ControlLoop:
             "ship_speed_kn": round(s["ship_speed_kn"], 2),
             "ccu": {
                 "fresh": bool(s["ccu_fresh"]),
-                # its heartbeat's NodeState (OPERATIONAL until a heartbeat says otherwise)
-                "node_state": NODE_STATE_NAMES[s["ccu_node_state"]],
+                # its heartbeat's NodeState; None without a heartbeat within its timeout
+                "node_state": (
+                    NODE_STATE_NAMES[s["ccu_node_state"]] if s["ccu_node_state"] >= 0 else None
+                ),
                 "command_deg": round(s["ccu_command_rad"] / DEG, 3),
                 "ignored": s["ccu_ignored"],
                 "lost": s["ccu_lost"],

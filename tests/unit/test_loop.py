@@ -1084,6 +1084,58 @@ def test_after_a_stall_the_valve_gets_no_derivative_kick() -> None:
     r.close()
 
 
+def test_after_a_stall_the_swash_zero_safe_state_gets_no_derivative_kick() -> None:
+    """The safe state's PD (STANDBY with ``swash_zero``) takes the gap too. Before, a 40 ms
+    stall gave it a 55 mA derivative term: full reverse valve, +10 mA for −10."""
+    r = Rig(["supervision.safe_state=swash_zero"])
+    active_rig(r)
+    assert r.request("setpoint", 30.0 * DEG).accepted
+    r.tick(100)
+    assert r.request("mode", Mode.STANDBY).accepted
+    r.tick(3)
+    stall_in_the_sleep(r, 40)
+    r.tick()
+    r.flush()
+    assert abs(r.servo.pd._d) < 0.004 and r.valve[-1] == (1, -10.0)
+    r.close()
+
+
+def test_a_tick_that_overslept_and_ran_long_is_one_overrun() -> None:
+    """Before: +2 a tick (the oversleep and the long run), so the 5-in-a-row trip came after
+    3 ticks."""
+    r = Rig()
+    active_rig(r, 5.0)
+    step = r.loop.step
+
+    def slow(now: int, deadline: int | None = None) -> None:
+        step(now, deadline)
+        r.clock.now_ns += 1_200_000
+
+    r.loop.step = slow  # type: ignore[method-assign]
+    r.clock.lag_ns = 1_500_000
+    counts = []
+    for _ in range(6):
+        before = r.loop.overruns
+        r.tick()
+        counts.append(r.loop.overruns - before)
+        if r.mode is Mode.FAULT:
+            break
+    assert counts == [1, 1, 1, 1, 1] and r.mode is Mode.FAULT
+    r.close()
+
+
+def test_no_bus_errors_events_while_the_bus_is_down() -> None:
+    """Down, the bus fault tells; before, a bus_errors event a second counted the down bus's
+    refused sends."""
+    r = Rig()
+    active_rig(r)
+    r.loop.bus.bus.shutdown()  # the device goes away (no reconnect worker here)
+    r.tick(3000)
+    assert not r.loop.bus.healthy and r.mode is Mode.FAULT
+    assert len([e for e, _ in r.events if e == "bus_errors"]) <= 1  # the error that took it down
+    r.close()
+
+
 def test_after_a_stall_the_law_gets_the_newest_sample_not_the_backlog() -> None:
     """Before: after a 300 ms stall the ~660 queued frames were read 64 a tick, oldest first,
     each stamped with the reading tick: the law ran for 9 ticks on samples up to 15° old."""
@@ -1290,6 +1342,42 @@ def test_a_ccu_whose_heartbeat_reports_a_fault_is_not_followed() -> None:
     r.tick(120)
     r.script.ccu_mode = 0
     r.tick(20)
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    r.close()
+
+
+def test_a_request_sent_with_the_ccus_recovery_heartbeat_is_judged_on_it() -> None:
+    """The command (0x040) is queued ahead of the heartbeat (0x701) it was sent with. Before,
+    it was judged on the stale FAULT state and, edge-triggered, never tried again."""
+    from fincontroller.runtime.loop import NODE_FAULT, NODE_OPERATIONAL
+
+    r = ccu_rig()
+    r.script.ccu_command_deg = 5.0
+    r.script.ccu_node_state = NODE_FAULT
+    r.tick(150)
+    while r.k % 100:  # the next node step sends command and heartbeat together
+        r.tick()
+    r.script.ccu_node_state = NODE_OPERATIONAL  # recovered, and asks in the same cycle
+    r.script.ccu_mode = int(Mode.CONVENTIONAL)
+    r.tick(20)
+    assert r.mode is Mode.CONVENTIONAL
+    r.close()
+
+
+def test_a_stale_fault_heartbeat_says_nothing() -> None:
+    """Before: the last heartbeat's FAULT held for ever after the heartbeat stopped, so the
+    CCU's requests stayed refused although it is then judged by its commands alone."""
+    from fincontroller.runtime.loop import NODE_FAULT
+
+    r = ccu_rig()
+    r.script.ccu_node_state = NODE_FAULT
+    r.tick(150)
+    assert r.status()["ccu"]["node_state"] == "FAULT"
+    r.script.ccu_node_state = None  # the heartbeat stops; the commands go on
+    r.tick(300)
+    assert r.status()["ccu"]["node_state"] is None
     r.script.ccu_mode = int(Mode.CONVENTIONAL)
     r.tick(20)
     assert r.mode is Mode.CONVENTIONAL

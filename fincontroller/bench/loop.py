@@ -40,8 +40,8 @@ BENCH_LIMITS = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rate-hz", type=int, default=1000, help="base tick rate")
-    p.add_argument("--seconds", type=positive_seconds, default=30.0, help="duration")
+    p.add_argument("--rate-hz", type=int, default=None, help="base tick rate (default 1000)")
+    p.add_argument("--seconds", type=positive_seconds, default=None, help="duration (default 30)")
     p.add_argument("--controller", default=None, help="pid1 | pid2 | mpc (default: mpc if built)")
     p.add_argument(
         "--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
@@ -406,6 +406,23 @@ def main(args: argparse.Namespace) -> int:
     from fincontroller.settings import ConfigError
 
     if args.alloc is not None:
+        ignored = [
+            flag
+            for flag, given in (
+                ("--rate-hz", args.rate_hz is not None),
+                ("--seconds", args.seconds is not None),
+                ("--baseline", args.baseline),
+                ("--production-limits", args.production_limits),
+            )
+            if given
+        ]
+        if ignored:  # before: accepted and ignored (the count runs 1 kHz lock-step ticks)
+            print(
+                f"fincontroller bench loop: --alloc counts TICKS lock-step ticks at 1 kHz; "
+                f"{', '.join(ignored)} do not apply to it",
+                file=sys.stderr,
+            )
+            return 2
         try:
             res = {
                 kind: measure_allocations(
@@ -425,8 +442,8 @@ def main(args: argparse.Namespace) -> int:
         return 0
     try:
         out = run_bench(
-            args.rate_hz,
-            args.seconds,
+            1000 if args.rate_hz is None else args.rate_hz,
+            30.0 if args.seconds is None else args.seconds,
             args.controller,
             args.overrides,
             args.baseline,

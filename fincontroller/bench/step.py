@@ -33,6 +33,7 @@ from fincontroller.control.mpc import CondensedMpc
 from fincontroller.control.qp import QuadprogReference
 from fincontroller.control.registry import swash_pd_from_config
 from fincontroller.controller_config import load_controller_config
+from fincontroller.runtime.loop import RealClock
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,6 +41,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("proxqp", "daqp"), default="proxqp")
     p.add_argument("--steps", type=positive_int, default=2000, help="fin-loop steps to time")
     p.add_argument("--source", choices=("hil", "nominal"), default="hil")
+    p.add_argument(
+        "--paced",
+        action="store_true",
+        help="before every base tick sleep to its deadline on a 1 kHz grid as the service's "
+        "clock does (the sleep is not timed): the step as it costs between idle periods, "
+        "caches and branch predictors cold, instead of back to back",
+    )
     p.add_argument(
         "--set",
         action="append",
@@ -85,12 +93,13 @@ def _record_nominal(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(cmd), np.array(fin), np.array(swm)
 
 
-def _pct(a: np.ndarray, q: float) -> float:
-    return float(np.percentile(a, q)) if a.size else 0.0
+def _pct(a: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(a, q)) if a.size else None
 
 
-def _stats(a: np.ndarray) -> dict[str, float]:
-    return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": float(a.max()) if a.size else 0.0}
+def _stats(a: np.ndarray) -> dict[str, float | None]:
+    """p50, p99, max of ``a``; None for each when nothing was measured (e.g. no QP solved)."""
+    return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": float(a.max()) if a.size else None}
 
 
 #: command, fin and swashplate samples of every base tick (the fin steps are every
@@ -102,14 +111,25 @@ def _fin_steps(rec: Recording, decimation: int) -> int:
     return len(rec[0]) // decimation
 
 
-def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, np.ndarray]:
+#: fin steps replayed untimed before the timed pass (the service warms its law up too:
+#: ControlLoop.warm_up), so that the first, cold call is not the reported max
+WARM_UP_STEPS = 50
+
+
+def _timed_pass(
+    cfg: ControllerConfig, rec: Recording, steps: int, paced: bool = False
+) -> dict[str, np.ndarray]:
     """Replay ``steps`` fin steps through a fresh law + PD, timing ``law.step`` + ``pd.step``.
 
     Nothing else runs between the two clock reads: the solver call is not wrapped and no
-    QP is copied here (the checked pass does both), so the step is timed as the service runs it.
+    QP is copied here (the checked pass does both). Back to back (the default) the step
+    runs with warm caches; ``paced``, every base tick first sleeps to its deadline on the
+    base-tick grid as the service's clock does, which is how the step runs in the service
+    (idle between ticks) — the figures are then several times larger (docs/benchmarks.md).
     """
     law = build_eso_mpc(cfg)
     pd = swash_pd_from_config(cfg)
+    _warm_up(law, pd, rec, cfg)
     sv = law.solver
     cmd_l, fin_l, swm_l = rec
     dec = round(cfg.fin_loop_period_s / cfg.base_tick_s)
@@ -125,6 +145,10 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
     fallback = np.zeros(steps, dtype=bool)
     perf = time.perf_counter_ns
     cpu = time.thread_time_ns
+    tick_ns = round(cfg.base_tick_s * 1e9)
+    clock = RealClock()
+    sleep_until = clock.sleep_until
+    deadline = time.monotonic_ns() + tick_ns
     gc.collect()
     gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
     for k in range(steps):
@@ -132,6 +156,9 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
         if i == 0:
             law.reset(fin_l[0], swm_l[0])
             pd.reset(0.0)
+        if paced:
+            sleep_until(deadline)
+            deadline += tick_ns
         c0 = cpu()
         t0 = perf()
         sp = law.step(cmd_l[i], fin_l[i], swm_l[i])
@@ -141,6 +168,9 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
         if observing:  # the ticks up to the next fin step: each observation timed alone
             row = observe_ns[k]
             for j in range(1, dec):
+                if paced:
+                    sleep_until(deadline)
+                    deadline += tick_ns
                 t0 = perf()
                 observe(fin_l[i + j], swm_l[i + j])
                 row[j - 1] = perf() - t0
@@ -158,6 +188,21 @@ def _timed_pass(cfg: ControllerConfig, rec: Recording, steps: int) -> dict[str, 
         "iters": iters[solved],
         "fallbacks": fallback,
     }
+
+
+def _warm_up(law, pd, rec: Recording, cfg: ControllerConfig) -> None:
+    """Run the first ``WARM_UP_STEPS`` fin steps of the recording untimed (then the timed
+    pass resets the law at its first step, as on every lap of the recording)."""
+    cmd_l, fin_l, swm_l = rec
+    dec = round(cfg.fin_loop_period_s / cfg.base_tick_s)
+    law.reset(fin_l[0], swm_l[0])
+    pd.reset(0.0)
+    for k in range(min(WARM_UP_STEPS, _fin_steps(rec, dec))):
+        i = k * dec
+        pd.step(law.step(cmd_l[i], fin_l[i], swm_l[i]), swm_l[i])
+        if law.observer_substeps > 1:
+            for j in range(1, dec):
+                law.observe(fin_l[i + j], swm_l[i + j])
 
 
 def _checked_pass(
@@ -231,7 +276,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         cmd, fin, swm = _record_nominal(cfg)
     rec = (cmd.tolist(), fin.tolist(), swm.tolist())
-    timed = _timed_pass(cfg, rec, args.steps)
+    timed = _timed_pass(cfg, rec, args.steps, args.paced)
     mpc, checked = _checked_pass(cfg, rec, args.steps)
     ref = QuadprogReference(mpc.H_eta, mpc.L_eta)  # the paper's unreduced QP
     max_diff = 0.0
@@ -250,10 +295,14 @@ def main(args: argparse.Namespace) -> int:
     fallbacks = int(timed["fallbacks"].sum())
     us = step_ns / 1e3
     qp_us = qp_ns / 1e3
+    mc = cfg.mpc
+    assert mc is not None  # load_controller_config builds the default mpc section
     out = {
-        "horizon": args.horizon,
-        "backend": args.backend,
+        # what ran (a --set of mpc.horizon or mpc.solver.backend wins over the flags)
+        "horizon": mc.horizon,
+        "backend": mc.solver.backend,
         "steps": args.steps,
+        "paced": bool(args.paced),
         "fin_step_us": _stats(us),
         "fin_step_cpu_us": _stats(cpu_ns / 1e3),
         # one ESO sub-step on a base tick between fin steps (mpc.eso.rate: base_tick)
@@ -264,7 +313,7 @@ def main(args: argparse.Namespace) -> int:
         "qp_solve_us": _stats(qp_us),
         "qp_iterations": {
             "p50": _pct(it, 50),
-            "max": int(it.max()) if it.size else 0,
+            "max": int(it.max()) if it.size else None,
         },
         "qp_skipped_fraction": 1.0 - solved.sum() / args.steps,
         "qp_fallbacks": fallbacks,

@@ -1772,3 +1772,50 @@ def test_bench_step_replays_every_tick_and_checks_every_qp(
         assert out["observe_us"]["p50"] > 0.0
     else:
         assert out["observe_us"] is None
+
+
+def test_bench_step_reports_what_ran_and_no_invented_zeros(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Before: ``--backend proxqp --set mpc.solver.backend=daqp`` ran DAQP and reported
+    proxqp (the same for the horizon), and a run that solved no QP printed 0 µs and 0
+    iterations for the solves it never made."""
+    from fincontroller.cli import main
+
+    args = ["bench", "step", "--steps", "8", "--source", "nominal", "--backend", "proxqp"]
+    assert (
+        main([*args, "--set", "mpc.solver.backend=daqp", "--set", "mpc.horizon=5", "--json"]) == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["backend"] == "daqp" and out["horizon"] == 5 and out["paced"] is False
+    assert out["qp_skipped_fraction"] == 1.0  # at rest before the step: nothing to solve
+    assert out["qp_solve_us"] == {"p50": None, "p99": None, "max": None}
+    assert out["qp_iterations"] == {"p50": None, "max": None}
+
+
+def test_bench_step_paced_sleeps_to_the_base_tick_grid(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--paced``: every base tick waits for its deadline (1 kHz), outside the timed
+    region, as in the service; 30 fin steps of 5 ticks take at least 150 ms."""
+    import time as _time
+
+    from fincontroller.cli import main
+
+    args = ["bench", "step", "--steps", "30", "--source", "nominal", "--backend", "daqp"]
+    t0 = _time.monotonic()
+    assert main([*args, "--paced", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["paced"] is True and out["steps"] == 30
+    assert _time.monotonic() - t0 >= 0.15
+
+
+@pytest.mark.parametrize(
+    "extra", [["--rate-hz", "500"], ["--seconds", "5"], ["--production-limits"], ["--baseline"]]
+)
+def test_bench_loop_alloc_refuses_the_flags_it_would_ignore(
+    extra: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before: ``--alloc 200 --rate-hz 500`` ran its 1 kHz count and said nothing."""
+    from fincontroller.cli import main
+
+    assert main(["bench", "loop", "--alloc", "10", *extra]) == 2
+    assert f"{extra[0]} do not apply" in capsys.readouterr().err

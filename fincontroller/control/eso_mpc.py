@@ -230,6 +230,13 @@ class EsoMpcLaw:
         self._xr_valid = False
         self._u_app_prev = u0
         self.eso.reset(x1, u0 * self._inv_c_prev, w0)
+        if abs(x1) > self.fin_limit_rad:
+            # Beyond the commandable travel only the mechanical stop can hold the fin: a
+            # disturbance that balances the swashplate would hold it there, and the observer
+            # unlearns it only as slowly as it learns a load (restarted on the 45° stop with
+            # 28.5° of swashplate, the fin stayed on the stop for 1.97 s, PID1 0.13 s). From
+            # d̂ = 0 it comes off in 0.16 s.
+            self.eso.d = 0.0
         # the reset state stands for the tick before the first fin step: that step predicts
         # its own sub-step only, as with the ESO at Ts
         self._observed = self.observer_substeps - 1

@@ -10,7 +10,7 @@ import errno
 import itertools
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import can
 import pytest
@@ -578,17 +578,22 @@ def test_a_bus_that_reopens_but_cannot_send_backs_off_and_trips() -> None:
     r.close()
 
 
-def test_sends_failing_in_a_row_take_the_bus_down_while_frames_still_arrive() -> None:
-    """Before: every successful receive reset the error streak, so a bus that could not send
-    (ENOBUFS: transmit queue full) but still received stayed healthy for ever."""
+def first_open_wrapped(wrapper: type) -> Callable[[BusConfig], can.BusABC]:
+    """An opener whose first bus is wrapped in ``wrapper`` (a faulty device), later ones not."""
     opens: list[int] = []
 
     def opener(cfg: BusConfig) -> can.BusABC:
         bus = open_bus(cfg, LOOP_INPUTS, install_filters=False)
         opens.append(1)
-        return _FullQueueBus(bus) if len(opens) == 1 else bus
+        return wrapper(bus) if len(opens) == 1 else bus
 
-    r = Rig(opener=opener)
+    return opener
+
+
+def test_sends_failing_in_a_row_take_the_bus_down_while_frames_still_arrive() -> None:
+    """Before: every successful receive reset the error streak, so a bus that could not send
+    (ENOBUFS: transmit queue full) but still received stayed healthy for ever."""
+    r = Rig(opener=first_open_wrapped(_FullQueueBus))
     for _ in range(20):  # the node's frames keep arriving; no valve frame leaves
         r.tick()
         if not r.loop.bus.healthy:
@@ -640,14 +645,7 @@ def test_error_frames_are_a_counted_logged_bus_warning(rig: Rig) -> None:
 def test_failed_sends_that_leave_the_bus_up_are_a_counted_bus_warning() -> None:
     """Every second valve command lost (ENOBUFS), never three in a row, so the bus stays up:
     before, nothing but ManagedBus's own counter showed it."""
-    opened: list[int] = []
-
-    def opener(cfg: BusConfig) -> can.BusABC:
-        bus = open_bus(cfg, LOOP_INPUTS, install_filters=False)
-        opened.append(1)
-        return _EverySecondSendFailsBus(bus) if len(opened) == 1 else bus
-
-    r = Rig(opener=opener)
+    r = Rig(opener=first_open_wrapped(_EverySecondSendFailsBus))
     r.until(lambda: r.mode is Mode.STANDBY, 100)
     r.tick(20)
     s = r.status()
@@ -1213,12 +1211,17 @@ def test_a_held_ccu_request_does_not_engage_after_a_restart() -> None:
     r.script.ccu_command_deg = 5.0
     r.tick(50)
     assert r.mode is Mode.STANDBY
-    r.script.ccu_mode = 0  # a new request: 0 for a frame, then the mode
-    r.tick(20)
-    r.script.ccu_mode = int(Mode.CONVENTIONAL)
-    r.tick(20)
+    ccu_request_anew(r, Mode.CONVENTIONAL)  # a new request acts
     assert r.mode is Mode.CONVENTIONAL
     r.close()
+
+
+def ccu_request_anew(r: Rig, mode: Mode) -> None:
+    """The CCU asks for ``mode`` as a new request (edge-triggered): 0 for 20 ms, then it."""
+    r.script.ccu_mode = 0
+    r.tick(20)
+    r.script.ccu_mode = int(mode)
+    r.tick(20)
 
 
 def test_conventional_tracks_ccu_with_speed_limit() -> None:
@@ -1340,10 +1343,7 @@ def test_a_ccu_whose_heartbeat_reports_a_fault_is_not_followed() -> None:
     assert r.status()["ccu"]["node_state"] == "STOPPING"
     r.script.ccu_node_state = NODE_OPERATIONAL
     r.tick(120)
-    r.script.ccu_mode = 0
-    r.tick(20)
-    r.script.ccu_mode = int(Mode.CONVENTIONAL)
-    r.tick(20)
+    ccu_request_anew(r, Mode.CONVENTIONAL)
     assert r.mode is Mode.CONVENTIONAL
     r.close()
 

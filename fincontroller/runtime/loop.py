@@ -360,8 +360,9 @@ class ControlLoop:
         self.ccu_command_rad = 0.0
         self.ship_speed_kn = 0.0
         self.ccu_last_ns = -1
-        # the CCU's own state from its heartbeat (NodeState; OPERATIONAL until one says
-        # otherwise: a CCU that sends none is judged by its command frames alone)
+        # the CCU's own state from its last heartbeat (NodeState), used only while that
+        # heartbeat is within its timeout (_ccu_faulted): a CCU that sends none, or stopped
+        # sending, is judged by its command frames alone
         self.ccu_node_state = NODE_OPERATIONAL
         self.ccu_hb_last_ns = -1
         self._ccu_hb_timeout_ns = round(

@@ -39,6 +39,13 @@ class LineWriter:
     log = debug = info = warn = warning = err = error = critical = exception = msg
     failure = fatal = msg
 
+    def give_up(self, reason: str) -> None:
+        """Write nothing more (every later line counted as lost): the output is blocked, and
+        another thread is stuck writing to it (whose lock a new write would wait for)."""
+        if not self.broken:
+            self.broken = True
+            self.last_error = reason
+
     def _discard_output(self) -> None:
         """Point the stream's descriptor at /dev/null: what is still buffered, and the
         interpreter's flush at exit, then go nowhere instead of failing again."""

@@ -73,14 +73,21 @@ class LogQueue:
         self._thread = threading.Thread(target=run, name="fin-log", daemon=True)
         self._thread.start()
 
-    def stop(self, sink: Sink | None = None) -> None:
-        """Stop the thread after a final drain (into ``sink`` if no thread was started)."""
+    def stop(self, sink: Sink | None = None, timeout_s: float = 1.0) -> bool:
+        """Stop the thread after a final drain (into ``sink`` if no thread was started).
+
+        False when the thread did not end within ``timeout_s``: its sink is blocked (a
+        write to a stdout nobody reads, e.g. a stalled journald stream), and the caller
+        must not write to that output itself."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=1.0)
+            self._thread.join(timeout=timeout_s)
+            ended = not self._thread.is_alive()
             self._thread = None
-        elif sink is not None:
+            return ended
+        if sink is not None:
             self.drain(sink)
+        return True
 
 
 def _iso(t: float) -> str:

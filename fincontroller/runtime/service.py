@@ -29,6 +29,9 @@ from fincontroller.settings import ConfigError
 
 EXIT_CONFIG = 2
 SWITCH_INTERVAL_S = 1e-4
+#: at shutdown the log thread gets this long to write the loop's last events; a thread
+#: still writing then is blocked on stdout (docs/operator.md, "Stop")
+LOG_FLUSH_TIMEOUT_S = 0.5
 EXIT_STARTUP = 1
 LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING}
 LEVELS["error"] = logging.ERROR
@@ -125,7 +128,14 @@ def main(args: argparse.Namespace) -> int:
 
     writer = LineWriter(sys.stdout)
     log = configure_logging(cfg.service.log_level, cfg.service.log_format, writer)
-    return Service(cfg, ccfg, log, servo=servo, codec=codec, output=writer).run()
+    svc = Service(cfg, ccfg, log, servo=servo, codec=codec, output=writer)
+    code = svc.run()
+    if svc.output_blocked:
+        # the log thread holds stdout's lock inside a write that never returns: the
+        # interpreter's own flush of stdout at exit would wait for it (or abort): leave now,
+        # the bus and the notify socket are closed, the valve was left neutral
+        os._exit(code)
+    return code
 
 
 class Service:
@@ -143,6 +153,7 @@ class Service:
     ) -> None:
         self.cfg = cfg
         self.output = output  # the log's writer: its lost lines count in log_dropped
+        self.output_blocked = False  # the log thread was stuck on stdout at shutdown
         self.ccfg = ccfg
         self.log = log
         self.servo = servo  # built during validation by main(); else built in run()
@@ -219,7 +230,12 @@ class Service:
 
         notifier.stopping("stopping")
         server.stop()
-        logq.stop()  # flush the loop's events (loop_stopped…) before the last line
+        # flush the loop's events (loop_stopped…) before the last line; a log thread still
+        # writing after the timeout is blocked on stdout (nobody reads it): then nothing more
+        # is written (the final line would block this thread too, until systemd's SIGKILL)
+        if not logq.stop(timeout_s=LOG_FLUSH_TIMEOUT_S) and self.output is not None:
+            self.output.give_up("stdout blocked at shutdown (nobody reads it)")
+            self.output_blocked = True
         status = loop.status()
         log.info(
             "final_status",

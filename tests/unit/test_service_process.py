@@ -328,6 +328,40 @@ def test_a_log_output_that_breaks_costs_lines_not_the_daemon(
     assert not sock.exists()
 
 
+def test_sigterm_exits_while_nobody_reads_stdout(tmp_path: Path) -> None:
+    """stdout a pipe nobody reads (a stalled journald stream), filled by the log: the log
+    thread blocks in a write. Before, the main thread then blocked too, writing
+    ``final_status`` itself, and the daemon hung until systemd's SIGKILL; now it gives the
+    output up (the lines count as lost) and exits 0."""
+    import fcntl
+
+    notify = NotifyListener(tmp_path)
+    r, w = os.pipe()
+    fcntl.fcntl(w, 1031, 4096)  # F_SETPIPE_SZ: one page, filled by a few dozen lines
+    env = {**os.environ, "NOTIFY_SOCKET": notify.path, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "fincontroller.cli", "run", "--config"]
+    proc = subprocess.Popen(
+        [*cmd, str(write_config(tmp_path))], stdout=w, stderr=subprocess.PIPE, env=env, cwd=REPO
+    )
+    os.close(w)
+    try:
+        with stopped_at_exit(proc, notify):
+            assert notify.wait_for("READY=1", 30), (notify.messages, proc.poll())
+            with socket.socket(socket.AF_UNIX) as s:  # 60 logged requests: > 4 KiB of lines
+                s.connect(str(tmp_path / "ctl.sock"))
+                f = s.makefile("rwb")
+                for _ in range(60):
+                    f.write(b'{"cmd": "authority", "authority": "local"}\n')
+                    f.flush()
+                    f.readline()
+            time.sleep(0.3)  # the log thread is now stuck in a write
+            code, elapsed = signal_and_wait(proc, signal.SIGTERM)
+        assert code == 0 and elapsed < 1.5, (code, elapsed)
+    finally:
+        os.close(r)
+    assert "Traceback" not in proc.communicate()[1].decode()
+
+
 @pytest.mark.skipif(not socat_available(), reason="socat not installed")
 def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None:
     """Across processes: the last valve command on the wire is neutral, then STOPPING."""

@@ -273,14 +273,26 @@ class ControlServer:
         old = os.umask(0o117)  # the socket node is created 0660 from the start
         try:
             server.server_bind()
+        except BaseException:
+            server.server_close()
+            raise
         finally:
             os.umask(old)
-        st = p.lstat()
-        self._bound = (st.st_dev, st.st_ino)
-        os.chmod(p, SOCKET_MODE)
-        if self.group is not None:
-            os.chown(p, -1, grp.getgrnam(self.group).gr_gid)
-        server.server_activate()
+        try:
+            st = p.lstat()
+            self._bound = (st.st_dev, st.st_ino)
+            os.chmod(p, SOCKET_MODE)
+            if self.group is not None:
+                os.chown(p, -1, grp.getgrnam(self.group).gr_gid)
+            server.server_activate()
+        except BaseException:
+            # a refused start leaves nothing behind: before, a failed chown (EPERM) left the
+            # bound socket file and its open descriptor
+            server.server_close()
+            with contextlib.suppress(OSError):
+                if (p.lstat().st_dev, p.lstat().st_ino) == self._bound:
+                    p.unlink()
+            raise
         self._server = server
         self._thread = threading.Thread(
             target=server.serve_forever, kwargs={"poll_interval": 0.05}, name="fin-ctl", daemon=True

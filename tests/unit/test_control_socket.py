@@ -121,6 +121,31 @@ def test_fault_and_reset_over_socket(live: LiveRig) -> None:
     assert r["ok"] and r["mode"] == "STANDBY"
 
 
+def test_a_start_refused_after_bind_leaves_no_socket_behind(tmp_path: Path, monkeypatch) -> None:
+    """Before: a failed chown (EPERM: the group not the daemon's) left the bound socket file
+    and its open descriptor behind."""
+    import grp
+    import os
+
+    from fincontroller.runtime import control_socket
+
+    def refused(*_a: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(control_socket.os, "chown", refused)
+    rig = Rig()
+    p = tmp_path / "s.sock"
+    group = grp.getgrgid(os.getgid()).gr_name
+    with pytest.raises(PermissionError):
+        ControlServer(p, rig.loop, group).start()
+    assert not p.exists()
+    monkeypatch.undo()
+    srv = ControlServer(p, rig.loop, group)  # and the next start is clean
+    srv.start()
+    srv.stop()
+    rig.close()
+
+
 def test_stale_socket_replaced_and_non_socket_refused(tmp_path: Path) -> None:
     rig = Rig()
     p = tmp_path / "s.sock"

@@ -12,7 +12,8 @@ fi
 if ! ip link show "$name" >/dev/null 2>&1; then
     if ! modprobe vcan 2>/dev/null && [ ! -d /sys/module/vcan ]; then
         echo "vcan-up: this kernel has no vcan module (CONFIG_CAN_VCAN); use the serial" >&2
-        echo "vcan-up: transport over a socat pty pair instead (docs/operator.md)" >&2
+        echo "vcan-up: transport over the pty hub instead: python -m hil.canhub --ports 3" >&2
+        echo "vcan-up:   --dir /tmp/fin-can (docs/operator.md, \"Development\"; docs/hil.md)" >&2
         exit 2
     fi
     ip link add dev "$name" type vcan

@@ -165,7 +165,7 @@ def format_status(s: dict[str, Any]) -> str:
         f"controller {s.get('controller')}",
         f"fin angle    {s.get('fin_angle_deg'):8.2f} deg   command {s.get('command_deg'):8.2f} deg"
         f"   limit {s.get('limit_deg'):6.2f} deg",
-        f"swashplate   {s.get('swash_deg'):8.2f} deg   setpoint {s.get('swash_setpoint_deg'):7.2f}"
+        f"swashplate   {s.get('swash_deg'):8.2f} deg   swash sp {s.get('swash_setpoint_deg'):7.2f}"
         f" deg   valve {s.get('valve_ma'):7.3f} mA",
         f"ship speed   {s.get('ship_speed_kn'):6.2f} kn   CCU command "
         f"{s.get('ccu', {}).get('command_deg', 0.0):7.2f} deg "

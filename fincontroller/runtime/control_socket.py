@@ -263,6 +263,11 @@ class ControlServer:
     def start(self) -> None:
         """Bind and listen; OSError (e.g. the directory is missing) propagates to the caller."""
         p = self.path
+        if not p.parent.is_dir():  # before: "[Errno 2] No such file or directory", unnamed
+            raise OSError(
+                f"{p.parent}: no such directory for the control socket (under systemd the "
+                "unit's RuntimeDirectory=fincontroller creates /run/fincontroller)"
+            )
         if p.exists() or p.is_symlink():
             if not stat.S_ISSOCK(p.lstat().st_mode):
                 raise OSError(f"{p} exists and is not a socket")

@@ -69,6 +69,13 @@ NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
 
 
+def ccu_heartbeat_timeout_ns(cycle_s: float, fin_timeout_s: float) -> int:
+    """How long a CCU heartbeat counts: 3 of its cycles (300 ms), or the fin-sensor timeout
+    if that is longer. (``sensor_timeout_cycles`` × its cycle instead made it 20 s under the
+    HIL configuration's relaxed 200 cycles, meant for the 1 ms sensors.)"""
+    return round(max(3.0 * cycle_s, fin_timeout_s) * 1e9)
+
+
 class Bus(Protocol):
     """What the loop needs of a bus (:class:`fincontroller.can.bus.ManagedBus`).
 
@@ -325,8 +332,8 @@ class ControlLoop:
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
             self._ids["HpuStatus"]: round(self.sup.limits.hpu_timeout_s * 1e9),
             self._ids["CcuCommand"]: round(cfg.modes.ccu_timeout_s * 1e9),
-            self._ids["CcuHeartbeat"]: round(
-                cfg.supervision.sensor_timeout_cycles * codec.cycle_time_s("CcuHeartbeat") * 1e9
+            self._ids["CcuHeartbeat"]: ccu_heartbeat_timeout_ns(
+                codec.cycle_time_s("CcuHeartbeat"), self.sup.limits.fin_timeout_s
             ),
         }
         self._rx: list[can.Message] = []
@@ -365,8 +372,8 @@ class ControlLoop:
         # sending, is judged by its command frames alone
         self.ccu_node_state = NODE_OPERATIONAL
         self.ccu_hb_last_ns = -1
-        self._ccu_hb_timeout_ns = round(
-            cfg.supervision.sensor_timeout_cycles * codec.cycle_time_s("CcuHeartbeat") * 1e9
+        self._ccu_hb_timeout_ns = ccu_heartbeat_timeout_ns(
+            codec.cycle_time_s("CcuHeartbeat"), self.sup.limits.fin_timeout_s
         )
         self._ccu_mode_req = -1  # -1: no CCU frame since start (the first one only primes)
         self._ccu_reset = 0
@@ -1248,4 +1255,7 @@ class ControlLoop:
                     None if v is None else round((v - self.start_ns) * 1e-9, 4)
                 )
             out[f.name] = d
-        return {"faults": out, "now_s": round((s["now_ns"] - self.start_ns) * 1e-9, 4)}
+        # the fault times are read live: so is "now" (the board's snapshot could be older
+        # than the newest last_seen)
+        now_ns = max(s["now_ns"], self.x.now_ns)
+        return {"faults": out, "now_s": round((now_ns - self.start_ns) * 1e-9, 4)}

@@ -1384,6 +1384,17 @@ def test_a_stale_fault_heartbeat_says_nothing() -> None:
     r.close()
 
 
+@pytest.mark.parametrize(("cycles", "timeout_ms"), [(2, 300), (200, 300), (500, 500)])
+def test_the_ccu_heartbeat_timeout_is_three_cycles_or_the_fin_sensors(
+    cycles: int, timeout_ms: int
+) -> None:
+    """Before: ``sensor_timeout_cycles`` × 100 ms, i.e. 20 s under deploy/hil.yaml's 200
+    cycles (meant for the 1 ms sensors): a CCU's FAULT heartbeat counted 20 s after it."""
+    r = Rig([f"supervision.sensor_timeout_cycles={cycles}"])
+    assert r.loop._ccu_hb_timeout_ns == timeout_ms * 1_000_000
+    r.close()
+
+
 def test_ccu_ignored_under_local_authority_and_ccu_reset() -> None:
     r = ccu_rig()
     assert r.request("authority", Authority.LOCAL).accepted

@@ -415,6 +415,8 @@ def test_unusable_socket_path_exits_1_with_a_logged_reason(tmp_path: Path) -> No
     assert r.returncode == 1
     (line,) = [ln for ln in json_lines(r.stdout) if ln["event"] == "startup_failed"]
     assert line["stage"] == "socket" and "missing-dir" in line["socket"]
+    # the reason names the directory (before: "[Errno 2] No such file or directory")
+    assert "missing-dir: no such directory for the control socket" in line["error"]
 
 
 def test_a_crash_before_the_first_tick_still_sends_the_valve_neutral() -> None:

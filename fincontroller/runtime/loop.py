@@ -320,6 +320,9 @@ class ControlLoop:
         self._counters = CounterMonitor()
         self._last_any: dict[int, int] = {}
         self._judged_ns = -1  # time of the last tick whose supervision ran (timeouts judged)
+        self._ccu_hb_timeout_ns = ccu_heartbeat_timeout_ns(
+            codec.cycle_time_s("CcuHeartbeat"), self.sup.limits.fin_timeout_s
+        )
         self._skipped_ticks = 0  # deadlines missed since the last tick ran
         self._elapsed = 1  # base periods since the previous tick (this tick's)
         # plausible fin samples ≥ RATE_WINDOW_NS apart (time, angle): the rate at a start
@@ -332,9 +335,7 @@ class ControlLoop:
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
             self._ids["HpuStatus"]: round(self.sup.limits.hpu_timeout_s * 1e9),
             self._ids["CcuCommand"]: round(cfg.modes.ccu_timeout_s * 1e9),
-            self._ids["CcuHeartbeat"]: ccu_heartbeat_timeout_ns(
-                codec.cycle_time_s("CcuHeartbeat"), self.sup.limits.fin_timeout_s
-            ),
+            self._ids["CcuHeartbeat"]: self._ccu_hb_timeout_ns,
         }
         self._rx: list[can.Message] = []
         # a down bus is reopened off this thread (ManagedBus.reconnect_in_background); the
@@ -372,9 +373,6 @@ class ControlLoop:
         # sending, is judged by its command frames alone
         self.ccu_node_state = NODE_OPERATIONAL
         self.ccu_hb_last_ns = -1
-        self._ccu_hb_timeout_ns = ccu_heartbeat_timeout_ns(
-            codec.cycle_time_s("CcuHeartbeat"), self.sup.limits.fin_timeout_s
-        )
         self._ccu_mode_req = -1  # -1: no CCU frame since start (the first one only primes)
         self._ccu_reset = 0
         self.setpoint_rad = 0.0
@@ -791,10 +789,13 @@ class ControlLoop:
         limit = MAX_FRAMES_PER_TICK
         if elapsed > 1:
             limit *= elapsed if elapsed < MAX_CATCHUP_FACTOR else MAX_CATCHUP_FACTOR
-        rx = self.bus.drain(limit, self._rx)
-        if len(rx) > 1:
-            self._heartbeats_first(rx)
-        for msg in rx:
+        # A CcuCommand's requests are judged after the frames of this tick: a heartbeat read
+        # in the same tick (on the bus the command wins arbitration and comes first) then
+        # counts. Judged at once, a request sent with the first OPERATIONAL heartbeat after
+        # a FAULT one was refused and, edge-triggered, never tried again.
+        pending_mode = -1
+        pending_reset = 0
+        for msg in self.bus.drain(limit, self._rx):
             fid = msg.arbitration_id
             try:
                 v = decode(msg)
@@ -850,33 +851,23 @@ class ControlLoop:
                 self.ccu_command_rad = v[i_cmd] * DEG
                 self.ship_speed_kn = v[i_speed]
                 self.ccu_last_ns = now
-                self._ccu_request(int(v[i_mode]), int(v[i_reset]))
+                if pending_mode >= 0:  # two commands in one tick (a backlog): in order
+                    self._ccu_request(pending_mode, pending_reset)
+                pending_mode, pending_reset = int(v[i_mode]), int(v[i_reset])
             else:  # CcuHeartbeat
                 self.ccu_node_state = int(v[self._i_ccu_state])
                 self.ccu_hb_last_ns = now
+        if pending_mode >= 0:
+            self._ccu_request(pending_mode, pending_reset)
 
-    def _heartbeats_first(self, rx: list[can.Message]) -> None:
-        """Move CcuHeartbeat frames to the front (in their order), so that a CcuCommand read
-        in the same tick is judged with the CCU's newest state. On the bus the command
-        (0x040) always wins arbitration over the heartbeat (0x701), so it was read first:
-        a mode request sent with the first OPERATIONAL heartbeat after a FAULT one was
-        refused, and, edge-triggered, never tried again."""
-        hb = self._ids["CcuHeartbeat"]
-        k = 0
-        for i in range(len(rx)):
-            if rx[i].arbitration_id == hb:
-                if i != k:
-                    rx.insert(k, rx.pop(i))
-                k += 1
+    def _ccu_heartbeat_fresh(self, now: int) -> bool:
+        """A CCU heartbeat arrived within its timeout."""
+        return self.ccu_hb_last_ns >= 0 and now - self.ccu_hb_last_ns <= self._ccu_hb_timeout_ns
 
     def _ccu_faulted(self, now: int) -> bool:
         """The CCU's heartbeat, within its timeout, reports FAULT or STOPPING (a stale one
         says nothing: the CCU is then judged by its command frames alone)."""
-        return (
-            self.ccu_node_state >= NODE_FAULT
-            and self.ccu_hb_last_ns >= 0
-            and now - self.ccu_hb_last_ns <= self._ccu_hb_timeout_ns
-        )
+        return self.ccu_node_state >= NODE_FAULT and self._ccu_heartbeat_fresh(now)
 
     def _fin_rate(self, now: int, fin: float) -> float:
         """The fin's rate [rad/s] from the last plausible samples (20–40 ms back), for a
@@ -1126,10 +1117,7 @@ class ControlLoop:
             b.ship_speed_kn = self.ship_speed_kn
             b.ccu_command_rad = self.ccu_command_rad
             b.ccu_fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
-            fresh_hb = self.ccu_hb_last_ns >= 0 and now - self.ccu_hb_last_ns <= (
-                self._ccu_hb_timeout_ns
-            )
-            b.ccu_node_state = self.ccu_node_state if fresh_hb else -1
+            b.ccu_node_state = self.ccu_node_state if self._ccu_heartbeat_fresh(now) else -1
             b.setpoint_rad = self.setpoint_rad
             b.limit_rad = self.limit_rad
             b.overruns = self.overruns

@@ -1494,6 +1494,33 @@ def test_a_servo_start_gets_the_fins_rate_from_its_samples(rig: Rig, monkeypatch
     assert calls[-1][2] == pytest.approx(40.0 * DEG, rel=0.02)
 
 
+def test_a_servo_start_on_a_still_noisy_fin_gets_rate_0(rig: Rig, monkeypatch) -> None:
+    """0.02° of sensor noise on a still fin reads as up to ≈ 3.5°/s over 20 ms (7°/s over
+    10 ms): inside the 5°/s deadband, a start from rest stays one (seeds 0–9)."""
+    import random
+
+    calls: list[float] = []
+    reset = FinServo.reset
+
+    def recording(self, fin, swash, rate=0.0):
+        calls.append(rate)
+        reset(self, fin, swash, rate)
+
+    monkeypatch.setattr(FinServo, "reset", recording)
+    rig.to_standby()
+    assert rig.request("authority", Authority.LOCAL).accepted
+    for seed in range(10):
+        rng = random.Random(seed)
+        rig.clock.hooks.insert(
+            0, lambda _d, rng=rng: setattr(rig.script, "fin_override_deg", rng.gauss(0.0, 0.02))
+        )
+        rig.tick(100)
+        assert rig.request("mode", Mode.PARK).accepted
+        assert rig.request("mode", Mode.STANDBY).accepted
+        rig.clock.hooks.pop(0)
+    assert len(calls) == 10 and calls == [0.0] * 10
+
+
 def test_bumpless_entry_to_local_ignores_an_implausible_sample(rig: Rig) -> None:
     """One CRC-valid but implausible fin frame (0° → 30° in 1 ms) in the tick LOCAL is
     entered: the set-point starts from the last plausible sample. Before, that frame's 30°

@@ -18,6 +18,7 @@ The socket file is created with mode 0660 (owner and group only), optionally chg
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import grp
 import json
 import math
@@ -230,6 +231,29 @@ class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
             self.connections -= 1
 
 
+def _lock_socket_path(path: Path) -> int:
+    """Take ``<socket>.lock`` (flock, exclusive) for this daemon's lifetime; its descriptor.
+
+    The probe below cannot tell a daemon that has bound its socket but not yet listened
+    from a stale socket: a second daemon starting in that window removed the first one's
+    socket and both ran. The lock closes the window (it is released with the process, so a
+    crashed daemon leaves nothing that blocks the next start)."""
+    lock_path = path.with_name(path.name + ".lock")
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise OSError(
+            f"{path}: another fincontroller is starting or serving this socket "
+            f"(it holds {lock_path})"
+        ) from None
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
 def _someone_listens(path: Path) -> bool:
     """Whether a process serves the socket at ``path``. Only a refused connection (or a
     vanished file) means a stale socket: a busy server whose backlog is full answers EAGAIN,
@@ -258,6 +282,7 @@ class ControlServer:
         self.dispatcher = Dispatcher(loop)
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
+        self._lock_fd: int | None = None
         self._bound: tuple[int, int] = (-1, -1)  # (st_dev, st_ino) of the socket bound
 
     def start(self) -> None:
@@ -268,6 +293,18 @@ class ControlServer:
                 f"{p.parent}: no such directory for the control socket (under systemd the "
                 "unit's RuntimeDirectory=fincontroller creates /run/fincontroller)"
             )
+        self._lock_fd = _lock_socket_path(p)
+        try:
+            self._server = server = self._bind_and_listen(p)
+        except BaseException:
+            self._release_lock()
+            raise
+        self._thread = threading.Thread(
+            target=server.serve_forever, kwargs={"poll_interval": 0.05}, name="fin-ctl", daemon=True
+        )
+        self._thread.start()
+
+    def _bind_and_listen(self, p: Path) -> _Server:
         if p.exists() or p.is_symlink():
             if not stat.S_ISSOCK(p.lstat().st_mode):
                 raise OSError(f"{p} exists and is not a socket")
@@ -298,11 +335,12 @@ class ControlServer:
                 if (p.lstat().st_dev, p.lstat().st_ino) == self._bound:
                     p.unlink()
             raise
-        self._server = server
-        self._thread = threading.Thread(
-            target=server.serve_forever, kwargs={"poll_interval": 0.05}, name="fin-ctl", daemon=True
-        )
-        self._thread.start()
+        return server
+
+    def _release_lock(self) -> None:
+        fd, self._lock_fd = self._lock_fd, None
+        if fd is not None:
+            os.close(fd)  # releases the flock; the lock file stays (unlinking it would race)
 
     def stop(self) -> None:
         server, self._server = self._server, None
@@ -317,3 +355,4 @@ class ControlServer:
             st = self.path.lstat()
             if (st.st_dev, st.st_ino) == self._bound:
                 self.path.unlink()
+        self._release_lock()

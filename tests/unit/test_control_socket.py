@@ -404,6 +404,47 @@ def test_a_busy_live_socket_is_not_taken_for_stale(tmp_path: Path, monkeypatch) 
         rig.close()
 
 
+def test_a_second_start_while_the_first_is_between_bind_and_listen_is_refused(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """Before: a daemon that had bound its socket but not yet listened looked stale (the
+    probe's connect is refused), so a second one starting in that window removed the first
+    one's socket and bound its own: two controllers ran. Now the first holds the socket's
+    lock from before the bind; the lock goes with it."""
+    rig = Rig()
+    p = tmp_path / "s.sock"
+    bound, go_on = threading.Event(), threading.Event()
+    activate = control_socket._Server.server_activate
+
+    def slow_activate(self: control_socket._Server) -> None:
+        if threading.current_thread().name == "first":
+            bound.set()
+            go_on.wait(5)
+        activate(self)
+
+    monkeypatch.setattr(control_socket._Server, "server_activate", slow_activate)
+    first = ControlServer(p, rig.loop)
+    starter = threading.Thread(target=first.start, name="first")
+    starter.start()
+    try:
+        assert bound.wait(5)
+        ino = p.lstat().st_ino  # bound, not listening: a probe would find it refused
+        with pytest.raises(OSError, match="another fincontroller is starting or serving"):
+            ControlServer(p, rig.loop).start()
+        assert p.lstat().st_ino == ino  # the first one's socket is still there
+        go_on.set()
+        starter.join(5)
+        assert talk(str(p), {"cmd": "status"})[0]["ok"]
+    finally:
+        go_on.set()
+        starter.join(5)
+        first.stop()
+    again = ControlServer(p, rig.loop)  # the lock went with the first one's stop
+    again.start()
+    again.stop()
+    rig.close()
+
+
 def test_connections_beyond_the_limit_are_refused_and_idle_ones_time_out(
     idle_server, monkeypatch
 ) -> None:

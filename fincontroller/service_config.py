@@ -32,6 +32,7 @@ from fincontroller.settings import (
     from_mapping,
     load_yaml,
     merge_trees,
+    parse_override,
 )
 
 INTERFACES = ("socketcan", "virtual", "serial")
@@ -135,7 +136,7 @@ class SupervisionSection:
 
 @dataclass(frozen=True)
 class ControllerSection:
-    name: str = bounded("pid1", choices=("pid1", "pid2", "mpc"))
+    name: str = bounded("pid1", doc="pid1, pid2, mpc, or a site file's own PID preset")
     config: str | None = bounded(
         None, doc="site controller YAML, laid over the packaged controller.yaml key by key"
     )
@@ -253,6 +254,8 @@ def _check_names(cfg: ServiceConfig) -> None:
                 f"at most {IFNAMSIZ - 1} bytes, no '/'; a tty path needs can.interface=serial)"
             )
     sock = cfg.service.socket
+    if "\0" in sock:  # the kernel would cut the path there (and Path() refuses it)
+        raise ConfigError(f"service.socket: {sock!r} contains a NUL character")
     if not sock.startswith("/") or sock != sock.strip():
         raise ConfigError(
             f"service.socket: {sock!r} must be an absolute path (the daemon's working "
@@ -278,6 +281,11 @@ def validate(cfg: ServiceConfig) -> None:
             f"loop.fin_rate_hz: {lp.fin_rate_hz} must divide loop.rate_hz ({lp.rate_hz})"
         )
     if cfg.realtime.cpu_affinity is not None:
+        if not cfg.realtime.cpu_affinity:
+            raise ConfigError(
+                "realtime.cpu_affinity: an empty list pins to no CPU; leave the key out (or "
+                "null) to keep the process's own affinity"
+            )
         for i, cpu in enumerate(cfg.realtime.cpu_affinity):
             if not 0 <= cpu < MAX_CPUS:
                 raise ConfigError(
@@ -380,8 +388,31 @@ def check_host(cfg: ServiceConfig) -> None:
             ) from None
 
 
+def _check_loop_periods_not_set(cfg: ServiceConfig) -> None:
+    """The loop's rates set the controller's periods: a site controller file or override
+    that sets another ``fin_loop_period_s`` / ``base_tick_s`` is refused (before, it was
+    replaced without a word, so an edited period looked as if it had taken effect)."""
+    imposed = {"base_tick_s": cfg.base_tick_s, "fin_loop_period_s": 1.0 / cfg.loop.fin_rate_hz}
+    given: list[tuple[str, str, Any]] = []
+    if cfg.controller.config is not None:
+        tree = load_yaml(cfg.controller.config)
+        given += [(f"{cfg.controller.config}: {k}", k, tree[k]) for k in imposed if k in tree]
+    for text in cfg.controller.overrides:
+        key, value = parse_override(text)
+        if key in imposed:
+            given.append((f"controller.overrides: {key}", key, value))
+    for where, key, value in given:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not (ok and math.isclose(value, imposed[key], rel_tol=1e-9)):
+            raise ConfigError(
+                f"{where}: {value!r} differs from the loop's {imposed[key]:g} s; the periods "
+                "come from loop.rate_hz and loop.fin_rate_hz (leave the key out)"
+            )
+
+
 def controller_config(cfg: ServiceConfig) -> ControllerConfig:
     """The controller's config, with the loop rates of the service config imposed on it."""
+    _check_loop_periods_not_set(cfg)
     overrides = [
         *cfg.controller.overrides,
         f"base_tick_s={cfg.base_tick_s!r}",

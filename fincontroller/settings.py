@@ -23,7 +23,32 @@ T = TypeVar("T")
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e9`` and ``7.0e8`` as floats (YAML 1.1 wants ``1.0e+9``)."""
+    """SafeLoader that also reads ``1e9`` and ``7.0e8`` as floats (YAML 1.1 wants ``1.0e+9``)
+    and refuses a key given twice in one mapping (PyYAML keeps the last one silently: a
+    second ``modes:`` section at the end of a file replaced the whole first one)."""
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue  # '<<' merges are overridden by explicit keys, as YAML says
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    seen = key in first
+                except TypeError:
+                    continue  # an unhashable key: the base class reports it
+                if seen:
+                    raise yaml.constructor.ConstructorError(
+                        None,
+                        None,
+                        f"line {line}: key {key!r} is given twice in one mapping (first on "
+                        f"line {first[key]}); only one may stay",
+                        None,
+                    )
+                first[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -255,7 +280,11 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         except OverflowError:  # an int beyond the float range
             number = math.inf
         if not math.isfinite(number):
-            shown = f"{value!r}" if abs(value) < 1e40 else "a number beyond the float range"
+            shown = (
+                f"{value!r}"
+                if isinstance(value, float) or abs(value) < 1e40
+                else "a number beyond the float range"
+            )
             raise ConfigError(f"{key}: expected a finite number, got {shown}")
         return number
     if tp is str:

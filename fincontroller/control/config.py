@@ -18,7 +18,7 @@ DEG = math.pi / 180.0
 class SwashPdConfig:
     """Eq. 39 gains (SI): valve current per rad of swashplate error."""
 
-    kp_a_per_rad: float = bounded(min=0.0, max=10.0)
+    kp_a_per_rad: float = bounded(min=0.0, max=10.0, min_exclusive=True, doc="0: no loop")
     kd_a_s_per_rad: float = bounded(min=0.0, max=1.0)
     beta: float = bounded(min=0.0, max=0.99)
     current_limit_a: float = bounded(min=1e-4, max=1.0)
@@ -71,7 +71,12 @@ class TdConfig:
     """Command planner (eq. 21–22): acceleration bound r0 and the planned-rate clamp."""
 
     r0_deg_s2: float = bounded(800.0, min=1.0, max=1e5)
-    h0_ts: float = bounded(1.0, min=0.5, max=50.0, doc="fhan filter step h0 in units of Ts")
+    h0_ts: float = bounded(
+        1.0,
+        min=1.0,
+        max=50.0,
+        doc="fhan filter step h0 in units of Ts (below 1 the planner rings; at ½ it never settles)",
+    )
     rate_fraction: float = bounded(0.95, min=0.05, max=1.5, doc="of the no-load pump rate")
     kinematic_rate_limit: bool = True
     command_feedforward: bool = True
@@ -156,6 +161,17 @@ class ControllerConfig:
     model: ModelConfig = field(default_factory=lambda: ModelConfig())
 
     def __post_init__(self) -> None:
+        if self.swash_limit_deg > self.model.swash_full_deg:
+            # the model's flow gain is linear in the swashplate angle: beyond full
+            # displacement the MPC would plan on flow the pump cannot give
+            raise ConfigError(
+                f"swash_limit_deg: {self.swash_limit_deg:g} must not exceed "
+                f"model.swash_full_deg ({self.model.swash_full_deg:g}), the swashplate "
+                "angle of full pump displacement"
+            )
+        for name, preset in self.pid_presets.items():
+            if preset.kp == preset.ki == preset.kd == 0.0:
+                raise ConfigError(f"pid_presets.{name}: kp, ki and kd are all 0 (no control)")
         ratio = self.fin_loop_period_s / self.base_tick_s
         if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(

@@ -84,9 +84,23 @@ def test_every_plant_parameter_has_unit_and_source():
         # the fin loop must be a whole number of base ticks (0 or 2.5 of them here)
         ("base_tick_s=0.01", "base_tick_s: 0.01 s does not divide fin_loop_period_s 0.005 s"),
         ("base_tick_s=0.002", "base_tick_s: 0.002 s does not divide fin_loop_period_s 0.005 s"),
+        # eq. 22's linear zone has both poles at 1 − Ts/h0: ringing below h0 = Ts, a lasting
+        # oscillation at h0 = Ts/2 (accepted before)
+        ("mpc.td.h0_ts=0.5", "mpc.td.h0_ts: 0.5 is outside the range [1, 50]"),
+        # beyond full displacement the MPC's linear pump model plans on flow there is not
+        ("swash_limit_deg=40", "swash_limit_deg: 40 must not exceed model.swash_full_deg (30)"),
+        ("swash_pd.kp_a_per_rad=0", "swash_pd.kp_a_per_rad: 0.0 is outside the range (0, 10]"),
+        ("pid_presets.pid1.kp=0", None),
+        (
+            "pid_presets.pid1={kp: 0, ki: 0, kd: 0, beta: 0.9, integral_limit: 0.2}",
+            "pid_presets.pid1: kp, ki and kd are all 0",
+        ),
     ],
 )
 def test_controller_config_errors_name_the_key(override, message):
+    if message is None:  # accepted (the neighbour of a refused value)
+        load_controller_config(overrides=[override])
+        return
     with pytest.raises(ConfigError) as exc:
         load_controller_config(overrides=[override])
     assert message in str(exc.value)
@@ -104,6 +118,8 @@ def test_yaml_errors(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_yaml(tmp_path / "missing.yaml")
     assert parse_override("a.b=1e9") == ("a.b", 1e9)
+    with pytest.raises(ConfigError, match="fin_loop_period_s: expected a finite number, got nan"):
+        load_controller_config(overrides=["fin_loop_period_s=.nan"])
 
 
 def run_cli(*args):

@@ -75,7 +75,9 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         (MINIMAL, ["supervision.sensor_timeout_cycles=600"], "supervision.sensor_timeout_cycles"),
         (MINIMAL, ["supervision.hpu.charge_trip_mpa=2.0"], "supervision.hpu.charge_trip_mpa"),
         (MINIMAL, ["supervision.follow_up.trip_s=0.5"], "supervision.follow_up.trip_s"),
-        (MINIMAL, ["controller.name=lqr"], "controller.name: expected one of"),
+        (MINIMAL + "x: 1\nx: 2\n", [], "line 4: key 'x' is given twice in one mapping"),
+        (MINIMAL, ['service.socket="/tmp/a\\0b"'], "service.socket: '/tmp/a\\x00b' contains a NUL"),
+        (MINIMAL, ["realtime.cpu_affinity=[]"], "realtime.cpu_affinity: an empty list"),
         (MINIMAL, ["controller.config=/nonexistent.yaml"], "controller.config: no such file"),
         (MINIMAL, ["service.watchdog=maybe"], "service.watchdog: expected true or false"),
         (MINIMAL, ["service.nonsense=1"], "service.nonsense: unknown key"),
@@ -237,6 +239,66 @@ def test_controller_config_follows_loop_rates(tmp_path: Path) -> None:
     ccfg = controller_config(cfg)
     assert ccfg.base_tick_s == pytest.approx(0.0005)
     assert ccfg.fin_loop_period_s == pytest.approx(0.01)
+
+
+def test_a_duplicated_section_is_refused_not_silently_replaced(tmp_path: Path) -> None:
+    """Before: a second ``modes:`` at the end of a file replaced the first one whole (its
+    speed table fell back to the defaults) and ``--check`` said valid."""
+    text = MINIMAL + "modes:\n  zero_speed_max_kn: 5\nmodes:\n  initial_authority: local\n"
+    with pytest.raises(ConfigError, match="key 'modes' is given twice in one mapping"):
+        load_service_config(write(tmp_path, text))
+    flow = "can: {interface: virtual, channel: a, channel: b}\nservice: {socket: /tmp/x.sock}\n"
+    with pytest.raises(ConfigError, match="key 'channel' is given twice"):
+        load_service_config(write(tmp_path, flow))
+
+
+@pytest.mark.parametrize(
+    ("site", "overrides", "needle"),
+    [
+        (
+            "fin_loop_period_s: 0.01\n",
+            [],
+            "ctl.yaml: fin_loop_period_s: 0.01 differs from the loop",
+        ),
+        ("", ["base_tick_s=0.002"], "controller.overrides: base_tick_s: 0.002 differs"),
+    ],
+)
+def test_a_controller_period_other_than_the_loops_is_refused(
+    tmp_path: Path, site: str, overrides: list[str], needle: str
+) -> None:
+    """Before: the loop's rates replaced them without a word, so an edited period looked as
+    if it had taken effect."""
+    ctl = tmp_path / "ctl.yaml"
+    ctl.write_text(site or "{}\n")
+    text = MINIMAL + f"controller: {{config: {ctl}, overrides: {overrides!r}}}\n"
+    cfg = load_service_config(write(tmp_path, text))
+    with pytest.raises(ConfigError) as err:
+        controller_config(cfg)
+    assert needle in str(err.value)
+    # the loop's own periods, written out, are accepted
+    ctl.write_text("fin_loop_period_s: 0.005\nbase_tick_s: 0.001\n")
+    assert (
+        controller_config(
+            load_service_config(write(tmp_path, MINIMAL + f"controller: {{config: {ctl}}}\n"))
+        ).fin_loop_period_s
+        == 0.005
+    )
+
+
+def test_a_site_pid_preset_can_be_selected_and_an_unknown_name_is_refused(
+    tmp_path: Path,
+) -> None:
+    ctl = tmp_path / "ctl.yaml"
+    ctl.write_text(
+        "pid_presets:\n  pid3: {kp: 0.6, ki: 1.5, kd: 0.003, beta: 0.9, integral_limit: 0.2}\n"
+    )
+    cfg = load_service_config(
+        write(tmp_path, MINIMAL + f"controller: {{name: pid3, config: {ctl}}}\n")
+    )
+    assert controller_config(cfg).pid_presets["pid3"].kp == 0.6
+    cfg = load_service_config(write(tmp_path, MINIMAL), ["controller.name=lqr"])
+    with pytest.raises(ConfigError, match=r"controller\.name: 'lqr' is not available"):
+        controller_config(cfg)
 
 
 def test_controller_overrides_errors_are_prefixed(tmp_path: Path) -> None:

@@ -34,6 +34,8 @@ supervision:
   sensor_timeout_cycles: 2.0  # timeout = 2 x DBC cycle time -> detected within 3 cycles
   startup_grace_s: 1.0
   e2e_trip_consecutive: 3
+  e2e_window_frames: 20       # ... or e2e_trip_in_window bad ones among a sensor's last 20 frames trip
+  e2e_trip_in_window: 5
   over_travel_deg: 44.0
   mechanical_stop_deg: 45.0  # the fin's stop (rocker, at most 45°): over_travel_deg must be inside it
   follow_up: {band_deg: 3.0, warning_s: 1.0, trip_s: 3.0}

@@ -107,6 +107,10 @@ class SupervisionSection:
     )
     startup_grace_s: float = bounded(1.0, min=0.01, max=60.0)
     e2e_trip_consecutive: int = bounded(3, min=1, max=100)
+    e2e_window_frames: int = bounded(
+        20, min=1, max=256, doc="of each sensor's last frames, e2e_trip_in_window bad ones trip"
+    )
+    e2e_trip_in_window: int = bounded(5, min=1, max=256)
     fin_range_deg: float = bounded(47.0, min=1.0, max=60.0)
     swash_range_deg: float = bounded(
         33.0,
@@ -291,6 +295,12 @@ def validate(cfg: ServiceConfig) -> None:
                 raise ConfigError(
                     f"realtime.cpu_affinity[{i}]: {cpu} is not a CPU number (0..{MAX_CPUS - 1})"
                 )
+    sv = cfg.supervision
+    if sv.e2e_trip_in_window > sv.e2e_window_frames:  # could never trip
+        raise ConfigError(
+            f"supervision.e2e_trip_in_window: {sv.e2e_trip_in_window} must not exceed "
+            f"supervision.e2e_window_frames ({sv.e2e_window_frames})"
+        )
     fu = cfg.supervision.follow_up
     if fu.trip_s < fu.warning_s:
         raise ConfigError(
@@ -595,6 +605,8 @@ def supervision_limits(cfg: ServiceConfig, cycle_time_s: Callable[[str], float])
         hpu_timeout_s=k * cycle_time_s("HpuStatus"),
         startup_grace_s=s.startup_grace_s,
         e2e_trip_consecutive=s.e2e_trip_consecutive,
+        e2e_window_frames=s.e2e_window_frames,
+        e2e_trip_in_window=s.e2e_trip_in_window,
         fin_range_rad=math.radians(s.fin_range_deg),
         swash_range_rad=math.radians(s.swash_range_deg),
         fin_rate_limit_rad_s=math.radians(s.fin_rate_limit_deg_s),

@@ -393,6 +393,7 @@ class ControlLoop:
         self.e2e_total = 0
         self.implausible_samples = 0  # swashplate samples beyond supervision.swash_range_deg
         self._swash_range_rad = self.sup.limits.swash_range_rad
+        self._e2e_window_mask = (1 << self.sup.limits.e2e_window_frames) - 1
         self._qp_iter_max = 0
         self.servo_errors = 0  # exceptions raised by the fin servo (each one a trip)
         self._estimator_resets_seen = 0
@@ -826,6 +827,7 @@ class ControlLoop:
                 x.fin_samples += 1
                 x.fin_last_ns = now
                 x.fin_e2e_bad_in_row = 0
+                x.fin_e2e_window = (x.fin_e2e_window << 1) & self._e2e_window_mask
             elif fid == swash_id:
                 swash = v[i_swash] * DEG
                 if not abs(swash) <= self._swash_range_rad:
@@ -836,6 +838,7 @@ class ControlLoop:
                 self.swash_rad = swash
                 x.swash_last_ns = now
                 x.swash_e2e_bad_in_row = 0
+                x.swash_e2e_window = (x.swash_e2e_window << 1) & self._e2e_window_mask
             elif fid == hpu_id:
                 i_pa, i_pb, i_charge, i_level, i_temp, i_motor, i_filter = self._i_hpu
                 pa, pb = v[i_pa], v[i_pb]
@@ -903,9 +906,11 @@ class ControlLoop:
         if name == "FinAngleSensor":
             x.fin_e2e_bad = True
             x.fin_e2e_bad_in_row += 1
+            x.fin_e2e_window = ((x.fin_e2e_window << 1) | 1) & self._e2e_window_mask
         elif name == "SwashAngleSensor":
             x.swash_e2e_bad = True
             x.swash_e2e_bad_in_row += 1
+            x.swash_e2e_window = ((x.swash_e2e_window << 1) | 1) & self._e2e_window_mask
 
     def _sensors_valid(self, now: int) -> bool:
         x = self.x

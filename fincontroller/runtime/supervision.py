@@ -38,6 +38,8 @@ class Limits:
     hpu_timeout_s: float
     startup_grace_s: float = 1.0
     e2e_trip_consecutive: int = 3
+    e2e_window_frames: int = 20  # of each sensor's last frames, at most
+    e2e_trip_in_window: int = 5  # bad ones trip (intermittent corruption)
     fin_range_rad: float = math.radians(47.0)
     swash_range_rad: float = math.radians(33.0)  # beyond: no sample (the loop drops it)
     fin_rate_limit_rad_s: float = math.radians(150.0)
@@ -78,6 +80,7 @@ class Inputs:
         "command_rad",
         "fin_e2e_bad",
         "fin_e2e_bad_in_row",
+        "fin_e2e_window",
         "fin_last_ns",
         "fin_new",
         "fin_rad",
@@ -96,6 +99,7 @@ class Inputs:
         "start_ns",
         "swash_e2e_bad",
         "swash_e2e_bad_in_row",
+        "swash_e2e_window",
         "swash_last_ns",
         "system_pressure_pa",
     )
@@ -109,8 +113,10 @@ class Inputs:
         self.hpu_last_ns = -1
         self.fin_e2e_bad = False  # a bad fin frame this tick
         self.fin_e2e_bad_in_row = 0
+        self.fin_e2e_window = 0  # the last frames' verdicts, newest in bit 0 (1: bad)
         self.swash_e2e_bad = False
         self.swash_e2e_bad_in_row = 0
+        self.swash_e2e_window = 0
         self.fin_new = False
         self.fin_samples = 0
         self.fin_rad = 0.0
@@ -308,8 +314,13 @@ class Supervisor:
             outward = mag > self._travel_min + lim.over_travel_band_rad
             set_(self._travel, Level.TRIP if outward else Level.WARNING, now)
 
-    def _e2e(self, f: FaultState, bad: bool, in_row: int, now: int) -> None:
-        if in_row >= self.limits.e2e_trip_consecutive:
+    def _e2e(self, f: FaultState, bad: bool, in_row: int, window: int, now: int) -> None:
+        """Trip on ``e2e_trip_consecutive`` bad frames in a row, or on
+        ``e2e_trip_in_window`` bad ones among the last ``e2e_window_frames`` (``window``: one
+        bit a frame). Before, only a run counted: a sensor with every other frame corrupt
+        stayed a warning for good, its valve enabled."""
+        lim = self.limits
+        if in_row >= lim.e2e_trip_consecutive or window.bit_count() >= lim.e2e_trip_in_window:
             self._set(f, Level.TRIP, now)
         elif bad or in_row > 0:
             self._set(f, Level.WARNING, now)
@@ -361,8 +372,8 @@ class Supervisor:
         set_(self._fin_to, self._timeout(x.fin_last_ns, self._fin_timeout_ns, x), now)
         set_(self._swash_to, self._timeout(x.swash_last_ns, self._swash_timeout_ns, x), now)
 
-        self._e2e(self._fin_e2e, x.fin_e2e_bad, x.fin_e2e_bad_in_row, now)
-        self._e2e(self._swash_e2e, x.swash_e2e_bad, x.swash_e2e_bad_in_row, now)
+        self._e2e(self._fin_e2e, x.fin_e2e_bad, x.fin_e2e_bad_in_row, x.fin_e2e_window, now)
+        self._e2e(self._swash_e2e, x.swash_e2e_bad, x.swash_e2e_bad_in_row, x.swash_e2e_window, now)
 
         fin = x.fin_rad
         if x.fin_new and math.isfinite(fin):

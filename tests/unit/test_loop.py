@@ -165,9 +165,36 @@ def test_e2e_failures(rig: Rig, frame: str, name: str, how: str) -> None:
     # three in a row: trip
     inject(3)
     trip_and_check(rig, name, 10)
-    rig.tick(3)  # good frames again: the cause is gone
+    rig.tick(25)  # good frames again: the cause is gone once fewer than 5 of the last 20 are bad
     assert rig.request("reset").accepted
     assert rig.mode is Mode.STANDBY
+
+
+@pytest.mark.parametrize(
+    ("frame", "name"),
+    [("FinAngleSensor", "fin_sensor_e2e"), ("SwashAngleSensor", "swash_sensor_e2e")],
+)
+def test_intermittent_corruption_trips_by_its_share_of_the_last_frames(
+    rig: Rig, frame: str, name: str
+) -> None:
+    """Every other frame corrupt: never three in a row. Before, that stayed a warning for
+    good (the valve enabled, the law fed every other sample); now five bad ones among the
+    last 20 trip. One in ten (two in any 20) stays a warning."""
+    active_rig(rig, 5.0)
+    ticks = iter(range(1, 1_000_000))
+    every = [10]
+
+    def corrupt(_d: object) -> None:
+        if next(ticks) % every[0] == 0:
+            rig.script.corrupt_crc[frame] = 1
+
+    rig.clock.hooks.append(corrupt)
+    rig.tick(1000)  # one second at one bad frame in ten
+    assert rig.mode is Mode.LOCAL
+    assert rig.status()["e2e_errors_by_frame"][frame] >= 90
+    every[0] = 2
+    n = trip_and_check(rig, name, 40)
+    assert n <= 12  # the fifth bad frame in the window (every other tick)
 
 
 @pytest.mark.parametrize(("frame", "name"), [("FinAngleSensor", "fin_sensor_e2e")])
@@ -1731,7 +1758,9 @@ def test_swash_zero_is_neutral_while_the_swashplate_sensor_fails_e2e() -> None:
     r.flush()
     assert "swash_sensor_e2e" in r.status()["faults"] and n <= 4
     assert all(v == (0, 0.0) for v in r.valve[-21:]), r.valve[-21:]
-    r.tick(20)  # good frames again: the PD drives the swashplate towards zero
+    # good frames again: once fewer than 5 of the last 20 are bad the PD drives the
+    # swashplate towards zero
+    r.tick(40)
     r.flush()
     assert r.mode is Mode.FAULT and r.valve[-1][0] == 1
     r.close()

@@ -78,6 +78,11 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         (MINIMAL + "x: 1\nx: 2\n", [], "line 4: key 'x' is given twice in one mapping"),
         (MINIMAL, ['service.socket="/tmp/a\\0b"'], "service.socket: '/tmp/a\\x00b' contains a NUL"),
         (MINIMAL, ["realtime.cpu_affinity=[]"], "realtime.cpu_affinity: an empty list"),
+        (
+            MINIMAL,
+            ["supervision.e2e_window_frames=4"],
+            "supervision.e2e_trip_in_window: 5 must not exceed supervision.e2e_window_frames (4)",
+        ),
         (MINIMAL, ["controller.config=/nonexistent.yaml"], "controller.config: no such file"),
         (MINIMAL, ["service.watchdog=maybe"], "service.watchdog: expected true or false"),
         (MINIMAL, ["service.nonsense=1"], "service.nonsense: unknown key"),

@@ -176,6 +176,7 @@ def format_status(s: dict[str, Any]) -> str:
             else ""
         )
         + ")",
+        _hpu_line(s.get("hpu") or {}),
         f"faults       {faults}" + (f"   (recent warnings: {warn})" if warn else ""),
         f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
         f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "
@@ -186,6 +187,18 @@ def format_status(s: dict[str, Any]) -> str:
         f"{law.get('rejected_inputs')}",
     ]
     return "\n".join(lines)
+
+
+def _hpu_line(h: dict[str, Any]) -> str:
+    if h.get("motor_running") is None:
+        return "hpu          no HpuStatus received"
+    return (
+        f"hpu          line {h['line_pressure_max_mpa']:5.2f} MPa, charge "
+        f"{h['charge_pressure_mpa']:4.2f} MPa, oil {h['oil_level_pct']:5.1f} % "
+        f"{h['oil_temperature_c']:5.1f} degC, motor "
+        f"{'running' if h['motor_running'] else 'STOPPED'}, filter "
+        f"{'CLOGGED' if h['filter_clogged'] else 'ok'}" + ("" if h.get("fresh") else " (stale)")
+    )
 
 
 def format_faults(doc: dict[str, Any]) -> str:

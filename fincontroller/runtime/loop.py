@@ -67,6 +67,15 @@ RATE_MAX_AGE_NS = 80_000_000
 RATE_DEADBAND_RAD_S = math.radians(5.0)
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
+#: status["hpu"]: the last HpuStatus frame (besides ``fresh``)
+HPU_STATUS_KEYS = (
+    "line_pressure_max_mpa",
+    "charge_pressure_mpa",
+    "oil_level_pct",
+    "oil_temperature_c",
+    "motor_running",
+    "filter_clogged",
+)
 
 
 def ccu_heartbeat_timeout_ns(cycle_s: float, fin_timeout_s: float) -> int:
@@ -184,6 +193,13 @@ STATUS_FIELDS = (
     "rejected_inputs",
     "bus_healthy",
     "stopping",
+    "hpu_fresh",
+    "hpu_pressure_pa",
+    "hpu_charge_pa",
+    "hpu_oil_level",
+    "hpu_oil_temp_c",
+    "hpu_motor_running",
+    "hpu_filter_clogged",
 )
 
 
@@ -196,6 +212,7 @@ class StatusBoard:
         self.seq = 0
         for f in STATUS_FIELDS:
             setattr(self, f, 0)
+        self.hpu_motor_running = self.hpu_filter_clogged = -1  # no HpuStatus yet
 
     def read(self) -> dict[str, Any]:
         """A consistent copy (retries while the loop is mid-write)."""
@@ -379,8 +396,8 @@ class ControlLoop:
         self.command_rad = 0.0
         self.limit_rad = 0.0
         self.valve_a = 0.0
-        self.hpu_motor_running = 0
-        self.hpu_filter_clogged = 0
+        self.hpu_motor_running = -1  # HpuStatus.MotorRunning, -1 before the first frame
+        self.hpu_filter_clogged = -1  # HpuStatus.FilterClogged, likewise
         # counters
         self.ticks = 0
         self.overruns = 0
@@ -846,8 +863,9 @@ class ControlLoop:
                 x.charge_pressure_pa = v[i_charge] * 1e6
                 x.oil_level = v[i_level] * 0.01
                 x.oil_temp_c = v[i_temp]
-                self.hpu_motor_running = int(v[i_motor])
-                self.hpu_filter_clogged = int(v[i_filter])
+                motor, clogged = int(v[i_motor]), int(v[i_filter])
+                if motor != self.hpu_motor_running or clogged != self.hpu_filter_clogged:
+                    self._hpu_flags_changed(motor, clogged)
                 x.hpu_last_ns = now
             elif fid == ccu_id:
                 i_cmd, i_speed, i_mode, i_reset = self._i_ccu
@@ -925,7 +943,8 @@ class ControlLoop:
         now = self.x.now_ns
         fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
         faulted = self._ccu_faulted(now)
-        return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn, faulted)
+        motor_stopped = self.hpu_motor_running == 0 and not self.sup.hpu_stale
+        return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn, faulted, motor_stopped)
 
     def _ccu_request(self, mode_req: int, reset: int) -> None:
         """Edge-triggered: a ModeRequest acts when its value changes, FaultReset on 0 → 1.
@@ -961,6 +980,23 @@ class ControlLoop:
             self.sup.reset()
         self._log_decision(f"{source.value}_reset", d, "STANDBY", was)
         return d
+
+    def _hpu_flags_changed(self, motor: int, clogged: int) -> None:
+        """Log the HPU's motor and filter flags when they change: a stopped motor (no flow:
+        requests for an active mode are refused, see :meth:`_conditions`) and a clogged
+        filter are warnings; their clearing is news (not the first frame's healthy state)."""
+        if motor != self.hpu_motor_running:
+            if motor == 0:
+                self.log.put("hpu_motor_stopped", {"mode": self.modes.mode.name})
+            elif self.hpu_motor_running == 0:
+                self.log.put("hpu_motor_started", {"mode": self.modes.mode.name})
+            self.hpu_motor_running = motor
+        if clogged != self.hpu_filter_clogged:
+            if clogged:
+                self.log.put("hpu_filter_clogged", {})
+            elif self.hpu_filter_clogged == 1:
+                self.log.put("hpu_filter_clean", {})
+            self.hpu_filter_clogged = clogged
 
     def _log_decision(self, event: str, d: Decision, target: str, was: Mode) -> None:
         self.log.put(
@@ -1138,6 +1174,14 @@ class ControlLoop:
             b.rejected_inputs = tel.rejected_inputs
             b.bus_healthy = self.x.bus_healthy  # as supervision saw it: open and proven
             b.stopping = self.stopping
+            x = self.x
+            b.hpu_fresh = x.hpu_last_ns >= 0 and not self.sup.hpu_stale
+            b.hpu_pressure_pa = x.system_pressure_pa
+            b.hpu_charge_pa = x.charge_pressure_pa
+            b.hpu_oil_level = x.oil_level
+            b.hpu_oil_temp_c = x.oil_temp_c
+            b.hpu_motor_running = self.hpu_motor_running
+            b.hpu_filter_clogged = self.hpu_filter_clogged
         finally:  # even again even if a telemetry read raised: readers must not starve
             b.seq += 1
 
@@ -1194,6 +1238,7 @@ class ControlLoop:
                 "estimator_resets": s["estimator_resets"],
                 "rejected_inputs": s["rejected_inputs"],
             },
+            "hpu": self._hpu_status(s),
             "bus_healthy": bool(s["bus_healthy"]),
             # the bus's own counters (live ints; ManagedBus.stats), e.g. error frames
             "can": self._bus_counters(),
@@ -1220,6 +1265,21 @@ class ControlLoop:
             "log_dropped": self.log.dropped,
         }
 
+    @staticmethod
+    def _hpu_status(s: dict[str, Any]) -> dict[str, Any]:
+        """The last HpuStatus frame's values; null before the first one."""
+        if s["hpu_motor_running"] < 0:
+            return dict.fromkeys(HPU_STATUS_KEYS) | {"fresh": False}
+        return {
+            "fresh": bool(s["hpu_fresh"]),
+            "line_pressure_max_mpa": round(s["hpu_pressure_pa"] * 1e-6, 2),
+            "charge_pressure_mpa": round(s["hpu_charge_pa"] * 1e-6, 2),
+            "oil_level_pct": round(s["hpu_oil_level"] * 100.0, 1),
+            "oil_temperature_c": round(s["hpu_oil_temp_c"], 1),
+            "motor_running": s["hpu_motor_running"] == 1,
+            "filter_clogged": s["hpu_filter_clogged"] == 1,
+        }
+
     def _bus_counters(self) -> dict[str, Any]:
         stats = getattr(self.bus, "stats", None)
         if stats is None:  # a bare bus (tests): no counters
@@ -1230,6 +1290,7 @@ class ControlLoop:
             "send_failures",
             "recv_errors",
             "error_frames",
+            "frames_filtered",
             "reconnects",
             "last_error",
         )

@@ -97,6 +97,8 @@ class Conditions:
     zero_speed_max_kn: float = 3.0
     #: the CCU's heartbeat reports FAULT or STOPPING: its commands are not to be followed
     ccu_faulted: bool = False
+    #: the HPU's last (fresh) status reports its motor stopped: the pump gives no flow
+    hpu_motor_stopped: bool = False
 
 
 def parse_mode(text: str) -> Mode:
@@ -158,6 +160,8 @@ class ModeMachine:
             return Decision(False, f"{self.mode.name} -> {target.name} is not allowed")
         if target is Mode.LOCAL and self.authority is not Authority.LOCAL:
             return Decision(False, "LOCAL mode needs LOCAL authority")
+        if target in ACTIVE_MODES and cond.hpu_motor_stopped:
+            return Decision(False, f"{target.name}: the HPU reports its motor stopped (no flow)")
         if target in (Mode.CONVENTIONAL, Mode.ZERO_SPEED) and cond.ccu_faulted:
             return Decision(False, f"{target.name}: the CCU's heartbeat reports a fault")
         if target in (Mode.CONVENTIONAL, Mode.ZERO_SPEED) and not cond.ccu_command_fresh:

@@ -36,7 +36,16 @@ EXIT_STARTUP = 1
 LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING}
 LEVELS["error"] = logging.ERROR
 WARNING_EVENTS = frozenset(
-    {"fault_trip", "ccu_lost", "realtime_not_applied", "bus_down", "servo_error", "tick_error"}
+    {
+        "fault_trip",
+        "ccu_lost",
+        "realtime_not_applied",
+        "bus_down",
+        "servo_error",
+        "tick_error",
+        "hpu_motor_stopped",
+        "hpu_filter_clogged",
+    }
 )
 
 

@@ -48,6 +48,8 @@ class Script:
     charge_pressure_mpa: float = 1.5
     oil_temperature_c: float = 40.0
     oil_level_pct: float = 80.0
+    motor_running: bool = True
+    filter_clogged: bool = False
     ccu_mode: int = 0
     ccu_command_deg: float = 0.0
     ship_speed_kn: float = 0.0
@@ -145,8 +147,8 @@ class Rig:
                 self._send(
                     "HpuStatus",
                     {
-                        "FilterClogged": 0,
-                        "MotorRunning": 1,
+                        "FilterClogged": int(s.filter_clogged),
+                        "MotorRunning": int(s.motor_running),
                         "LinePressureA": s.line_pressure_mpa,
                         "LinePressureB": s.charge_pressure_mpa,
                         "ChargePressure": s.charge_pressure_mpa,

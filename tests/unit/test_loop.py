@@ -15,12 +15,14 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
+from fincontroller import finctl
 from fincontroller.can.bus import BusConfig, open_bus
 from fincontroller.can.codec import LOOP_INPUTS
 from fincontroller.control.base import FinLoopTelemetry
 from fincontroller.control.fin import FinServo
 from fincontroller.control.registry import swash_pd_from_config
 from fincontroller.faults import FAULT_BITS
+from fincontroller.runtime import loop as loop_mod
 from fincontroller.runtime.modes import Authority, Mode
 from fincontroller.service_config import controller_config
 
@@ -731,7 +733,6 @@ def test_exception_anywhere_in_a_tick_is_neutral_and_fault_not_a_dead_loop() -> 
 
 def test_an_exception_in_a_tick_is_the_internal_fault_on_can_and_in_finctl() -> None:
     """Before: FAULT latched with no fault bit on CAN and no name in status/faults."""
-    from fincontroller import finctl
     from fincontroller.faults import FAULT_MASK, mask_to_faults
 
     r = Rig(bus_wrapper=RaisingBus)
@@ -960,7 +961,6 @@ def test_the_fin_laws_counts_are_in_the_status() -> None:
     """Solver fallbacks, estimator resets and rejected inputs of the law reach ``status``
     (and the text of ``finctl status``). A new estimator reset is also a non_finite trip
     (see the test above), so the counts are read in FAULT: they are published in any mode."""
-    from fincontroller import finctl
 
     r, law = stub_rig()
     active_rig(r)
@@ -1886,3 +1886,48 @@ def test_bench_loop_alloc_refuses_the_flags_it_would_ignore(
 
     assert main(["bench", "loop", "--alloc", "10", *extra]) == 2
     assert f"{extra[0]} do not apply" in capsys.readouterr().err
+
+
+def test_a_stopped_hpu_motor_is_logged_shown_and_refuses_active_modes(rig: Rig) -> None:
+    """Before: HpuStatus.MotorRunning and FilterClogged were decoded and ignored (no status
+    field, no event; only the follow-up trip 3 s later would have reacted)."""
+    active_rig(rig, 5.0)
+    hpu = rig.status()["hpu"]
+    assert hpu["fresh"] and hpu["motor_running"] and not hpu["filter_clogged"]
+    assert hpu["line_pressure_max_mpa"] == 8.0 and hpu["oil_level_pct"] == 80.0
+    assert not [e for e, _ in rig.events if e.startswith("hpu_")]  # the healthy first frame
+    rig.script.motor_running = False
+    rig.script.filter_clogged = True
+    rig.tick(20)
+    rig.flush()
+    events = [e for e, _ in rig.events]
+    assert events.count("hpu_motor_stopped") == 1 and events.count("hpu_filter_clogged") == 1
+    hpu = rig.status()["hpu"]
+    assert not hpu["motor_running"] and hpu["filter_clogged"]
+    assert "motor STOPPED, filter CLOGGED" in finctl.format_status(rig.status())
+    assert rig.mode is Mode.LOCAL  # running on: the closed circuit holds the fin
+    for target in (Mode.PARK, Mode.STANDBY, Mode.LOCAL):
+        d = rig.request("mode", target)
+        if target is Mode.STANDBY:
+            assert d.accepted
+        else:
+            assert not d.accepted and "motor stopped" in d.reason
+    assert rig.mode is Mode.STANDBY
+    rig.script.motor_running = True
+    rig.script.filter_clogged = False
+    rig.tick(20)
+    rig.flush()
+    assert [e for e, _ in rig.events].count("hpu_motor_started") == 1
+    assert "hpu_filter_clean" in [e for e, _ in rig.events]
+    assert rig.request("mode", Mode.LOCAL).accepted
+
+
+def test_the_hpu_status_is_null_before_its_first_frame() -> None:
+    r = Rig()
+    r.script.send_hpu = False
+    r.tick(5)
+    hpu = r.status()["hpu"]
+    assert hpu["fresh"] is False and hpu["motor_running"] is None
+    assert set(hpu) == {"fresh", *loop_mod.HPU_STATUS_KEYS}
+    assert "no HpuStatus received" in finctl.format_status(r.status())
+    r.close()

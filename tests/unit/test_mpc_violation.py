@@ -18,17 +18,24 @@ def mpc() -> CondensedMpc:
     return build_eso_mpc(load_controller_config()).mpc
 
 
-def literal_violation(mpc: CondensedMpc, sigma: np.ndarray) -> float:
-    """max over l − Lσ and Lσ − u for the rows (T·σ) and the box, from the bound arrays."""
-    lo, hi = mpc.bounds()
-    n = mpc.n
-    rows = np.cumsum(sigma)
+def literal_violation(
+    mpc: CondensedMpc, sigma: np.ndarray, u_prev: float, dhat: float, scale: float
+) -> float:
+    """The limits of eq. 37–38 written out from the spec, not from the law's bound arrays
+    (which ``violation`` shares): with σ = ū + ṽ and the compensation Φd̂ taken off the
+    first move, the swashplate applied j steps ahead is u(k−1) + Σ_{i≤j} σ_i − Φd̂ and its
+    increments are σ_0 − Φd̂, σ_1, σ_2, …; both within the spec's limits × ``scale``."""
+    sp = mpc.spec
+    shift = mpc.phi * dhat
+    applied = u_prev + np.cumsum(sigma) - shift
+    moves = sigma.copy()
+    moves[0] -= shift
     return float(
         max(
-            np.max(rows - hi[n:]),
-            np.max(lo[n:] - rows),
-            np.max(sigma - hi[:n]),
-            np.max(lo[:n] - sigma),
+            np.max(applied - sp.u_max * scale),
+            np.max(sp.u_min * scale - applied),
+            np.max(moves - sp.du_max * scale),
+            np.max(sp.du_min * scale - moves),
         )
     )
 
@@ -41,7 +48,8 @@ def test_equals_the_constraints_written_out(mpc: CondensedMpc) -> None:
         scale = rng.uniform(1.0, 1.4)
         mpc.update(np.zeros(mpc.nx), np.zeros(mpc.n * mpc.nx), u_prev, dhat, scale)
         sigma = rng.normal(scale=mpc.spec.du_max * rng.choice([0.1, 1.0, 3.0]), size=mpc.n)
-        assert mpc.violation(sigma) == pytest.approx(literal_violation(mpc, sigma), abs=1e-15)
+        expected = literal_violation(mpc, sigma, u_prev, dhat, scale)
+        assert mpc.violation(sigma) == pytest.approx(expected, abs=1e-12)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])

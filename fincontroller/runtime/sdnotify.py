@@ -45,8 +45,10 @@ class Notifier:
 
     @property
     def watchdog_interval_s(self) -> float | None:
-        """How often to send WATCHDOG=1 (half the manager's timeout), or None if not asked."""
-        return None if self.watchdog_usec is None else self.watchdog_usec / 2e6
+        """How often to send WATCHDOG=1 (a quarter of the manager's timeout: one check that
+        finds the loop unhealthy, or a late one, still leaves two more before the timeout;
+        at half of it a single skipped ping got the service killed), or None if not asked."""
+        return None if self.watchdog_usec is None else self.watchdog_usec / 4e6
 
     def notify(self, message: str) -> bool:
         if self._sock is None or self.address is None:

@@ -20,7 +20,7 @@ def test_notifier_sends_datagrams(tmp_path: Path) -> None:
     srv.bind(path)
     srv.settimeout(2)
     n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
-    assert n.enabled and n.watchdog_interval_s == 1.0
+    assert n.enabled and n.watchdog_interval_s == 0.5  # a quarter of WatchdogSec
     assert n.ready("mode=INIT")
     assert srv.recv(1024) == b"READY=1\nSTATUS=mode=INIT\n"
     assert n.status("a\nb  c")

@@ -24,6 +24,7 @@ realtime:
   cpu_affinity: [1]         # loop thread on CPU 1 (isolate it: isolcpus/nohz_full)
   mlockall: true            # unit: LimitMEMLOCK=infinity
   gc_freeze: true
+  required: true            # a setting not applied refuses the start (exit 1), not just a warning
 
 controller:
   name: mpc                 # pid1 | pid2 (the paper's baselines) | mpc

@@ -75,6 +75,9 @@ class RealtimeSection:
     cpu_affinity: list[int] | None = None
     mlockall: bool = False
     gc_freeze: bool = True
+    #: refuse to run (exit 1, valve neutral) when a requested setting is not applied;
+    #: false: run without it and log realtime_not_applied (development, HIL on a VM)
+    required: bool = False
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,20 @@ class RtResult:
         }
 
 
+class RealtimeNotAppliedError(RuntimeError):
+    """``realtime.required`` and a requested setting could not be applied."""
+
+
+def check_required(cfg: RealtimeSection, results: list[RtResult]) -> None:
+    """Raise :class:`RealtimeNotAppliedError` naming every setting not applied, if required."""
+    missing = [r for r in results if not r.applied]
+    if cfg.required and missing:
+        raise RealtimeNotAppliedError(
+            "realtime.required: not applied: "
+            + "; ".join(f"{r.setting}={r.requested!r} ({r.detail})" for r in missing)
+        )
+
+
 def _why(exc: OSError) -> str:
     name = errno.errorcode.get(exc.errno or 0, str(exc.errno))
     return f"{name}: {exc.strerror or exc}"

@@ -260,7 +260,7 @@ class Service:
         return code
 
     def _rt_main(self) -> None:
-        from fincontroller.runtime.rt import apply_thread_settings, freeze_gc
+        from fincontroller.runtime.rt import apply_thread_settings, check_required, freeze_gc
 
         loop = self.loop
         try:
@@ -273,6 +273,7 @@ class Service:
                 self.rt_report.append(r.as_dict())
                 event = "realtime_applied" if r.applied else "realtime_not_applied"
                 loop.log.put(event, r.as_dict())
+            check_required(self.cfg.realtime, results)  # before the loop writes the valve
             loop.start()
             loop.run()
         except BaseException as exc:  # the loop must never die silently

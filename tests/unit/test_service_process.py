@@ -537,3 +537,24 @@ def test_status_line_survives_a_status_that_raises() -> None:
 
     line = Service._status_line(BrokenLoop())
     assert line == "status unavailable: RuntimeError: status board: no consistent read"
+
+
+def test_required_realtime_settings_not_applied_refuse_the_start(tmp_path: Path) -> None:
+    """``realtime.required``: a requested setting that cannot be applied (here affinity to a
+    CPU this machine does not have) ends the start with exit 1 and the reason, the valve
+    never enabled. Before, the loop ran without it and logged a warning only (which stays
+    the behaviour with ``required`` false)."""
+    cfg = write_config(tmp_path)
+    cpu = f"realtime.cpu_affinity=[{os.cpu_count()}]"  # one past the last CPU
+    r = subprocess.run(
+        [sys.executable, "-m", "fincontroller.cli", "run", "--config", str(cfg),
+         "--set", cpu, "--set", "realtime.required=true"],
+        capture_output=True, text=True, cwd=REPO, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 1, r.stderr
+    lines = json_lines(r.stdout)
+    (crash,) = [ln for ln in lines if ln["event"] == "loop_crashed"]
+    assert "realtime.required: not applied: cpu_affinity" in crash["error"]
+    assert not [ln for ln in lines if ln["event"] == "ready"]
+    (final,) = [ln for ln in lines if ln["event"] == "final_status"]
+    assert final["valve_ma"] == 0.0

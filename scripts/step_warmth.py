@@ -1,6 +1,11 @@
-"""What goes cold between fin steps: ``law.step`` (MPC, DAQP) timed on one sample, 2 000
-calls, with 1 ms of something else before each call (docs/benchmarks.md, "Back to back is
-not how the service runs the step"). Run: ``taskset -c 1 python scripts/step_warmth.py``.
+"""What goes cold between fin steps: ``law.step`` (MPC, DAQP) timed on one sample, 800 calls
+per row, with a gap before each call (docs/benchmarks.md, "Back to back is not how the
+service runs the step"). Run: ``taskset -c 1 python scripts/step_warmth.py``.
+
+Rows: ``spin`` busy-waits the gap on the clock (a tiny footprint of our own), ``sleep``
+sleeps it, ``evict`` reads 32 MB before each call instead (our own eviction of every cache
+level, whatever the host does). If ``spin`` grows with the gap towards ``evict``, something
+outside this process evicts the step's code and data from the caches in that time.
 """
 
 from __future__ import annotations
@@ -13,38 +18,31 @@ from fincontroller.control.eso_mpc import build_eso_mpc
 from fincontroller.controller_config import load_controller_config
 
 PERF = time.perf_counter_ns
-
-
-def _between(mode: str, big: list[int]) -> None:
-    """1 ms of ``mode`` before the next call (nothing for ``hot``)."""
-    if mode == "hot":
-        return
-    if mode == "sleep":  # the loop's clock: sleep to 150 µs before the deadline, then spin
-        time.sleep(0.00085)
-        end = PERF() + 150_000
-    else:
-        end = PERF() + 1_000_000
-    a, one = np.zeros(20), np.ones(20)
-    while PERF() < end:
-        if mode == "python":
-            sum(big)
-        elif mode == "numpy":
-            np.add(a, one, out=a)
+CALLS = 800
 
 
 def main() -> None:
     law = build_eso_mpc(load_controller_config(overrides=["mpc.solver.backend=daqp"]))
     law.reset(0.0, 0.0)
-    big = list(range(20_000))
-    for mode in ("hot", "spin", "sleep", "python", "numpy", "hot"):
-        out = np.empty(2000)
-        for k in range(out.size):
-            _between(mode, big)
+    big = np.random.default_rng(0).random(4_000_000)  # 32 MB
+    rows = [("spin", 0), ("spin", 1000), ("spin", 5000), ("sleep", 1000), ("sleep", 5000)]
+    for how, gap_us in [*rows, ("evict", 0)]:
+        out = np.empty(CALLS)
+        for k in range(CALLS):
+            if how == "spin":
+                end = PERF() + gap_us * 1000
+                while PERF() < end:
+                    pass
+            elif how == "sleep":
+                time.sleep(gap_us * 1e-6)
+            else:
+                big.sum()
             t0 = PERF()
             law.step(0.0, 0.0, 0.0)
             out[k] = (PERF() - t0) / 1e3
-        p50, p99 = np.percentile(out, 50), np.percentile(out, 99)
-        print(f"{mode:7s} law.step p50 {p50:6.1f} µs  p99 {p99:6.1f} µs")
+        p50, p90 = np.percentile(out, 50), np.percentile(out, 90)
+        gap = f"{gap_us / 1000:g} ms" if how != "evict" else "32 MB read"
+        print(f"{how:5s} {gap:10s} law.step p50 {p50:6.1f} µs  p90 {p90:6.1f} µs", flush=True)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import argparse
 import gc
 import json
 import math
+import sys
 import time
 
 import numpy as np
@@ -47,6 +48,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="before every base tick sleep to its deadline on a 1 kHz grid as the service's "
         "clock does (the sleep is not timed): the step as it costs between idle periods, "
         "caches and branch predictors cold, instead of back to back",
+    )
+    p.add_argument(
+        "--cold",
+        action="store_true",
+        help="before every fin step read 32 MB (not timed), evicting every cache level: the "
+        "step on cold caches, whatever else the host runs (a bound to plan with)",
     )
     p.add_argument(
         "--set",
@@ -117,7 +124,7 @@ WARM_UP_STEPS = 50
 
 
 def _timed_pass(
-    cfg: ControllerConfig, rec: Recording, steps: int, paced: bool = False
+    cfg: ControllerConfig, rec: Recording, steps: int, paced: bool = False, cold: bool = False
 ) -> dict[str, np.ndarray]:
     """Replay ``steps`` fin steps through a fresh law + PD, timing ``law.step`` + ``pd.step``.
 
@@ -125,7 +132,9 @@ def _timed_pass(
     QP is copied here (the checked pass does both). Back to back (the default) the step
     runs with warm caches; ``paced``, every base tick first sleeps to its deadline on the
     base-tick grid as the service's clock does, which is how the step runs in the service
-    (idle between ticks) — the figures are then several times larger (docs/benchmarks.md).
+    (idle between ticks) — the figures are then several times larger (docs/benchmarks.md);
+    ``cold``, every fin step follows a read of 32 MB, which evicts the step's code and data
+    from every cache level (the cost the paced step approaches when the host evicts them).
     """
     law = build_eso_mpc(cfg)
     pd = swash_pd_from_config(cfg)
@@ -149,6 +158,7 @@ def _timed_pass(
     clock = RealClock()
     sleep_until = clock.sleep_until
     deadline = time.monotonic_ns() + tick_ns
+    evict = np.ones(4_000_000) if cold else None  # 32 MB
     gc.collect()
     gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
     for k in range(steps):
@@ -159,6 +169,8 @@ def _timed_pass(
         if paced:
             sleep_until(deadline)
             deadline += tick_ns
+        elif evict is not None:
+            evict.sum()
         c0 = cpu()
         t0 = perf()
         sp = law.step(cmd_l[i], fin_l[i], swm_l[i])
@@ -276,7 +288,10 @@ def main(args: argparse.Namespace) -> int:
     else:
         cmd, fin, swm = _record_nominal(cfg)
     rec = (cmd.tolist(), fin.tolist(), swm.tolist())
-    timed = _timed_pass(cfg, rec, args.steps, args.paced)
+    if args.paced and args.cold:
+        print("fincontroller bench step: --paced and --cold are alternatives", file=sys.stderr)
+        return 2
+    timed = _timed_pass(cfg, rec, args.steps, args.paced, args.cold)
     mpc, checked = _checked_pass(cfg, rec, args.steps)
     ref = QuadprogReference(mpc.H_eta, mpc.L_eta)  # the paper's unreduced QP
     max_diff = 0.0
@@ -303,6 +318,7 @@ def main(args: argparse.Namespace) -> int:
         "backend": mc.solver.backend,
         "steps": args.steps,
         "paced": bool(args.paced),
+        "cold": bool(args.cold),
         "fin_step_us": _stats(us),
         "fin_step_cpu_us": _stats(cpu_ns / 1e3),
         # one ESO sub-step on a base tick between fin steps (mpc.eso.rate: base_tick)

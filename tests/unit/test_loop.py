@@ -1875,6 +1875,19 @@ def test_bench_step_paced_sleeps_to_the_base_tick_grid(capsys: pytest.CaptureFix
     assert _time.monotonic() - t0 >= 0.15
 
 
+def test_bench_step_cold_reports_itself_and_is_no_companion_of_paced(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from fincontroller.cli import main
+
+    args = ["bench", "step", "--steps", "10", "--source", "nominal", "--backend", "daqp"]
+    assert main([*args, "--cold", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["cold"] is True and out["paced"] is False and out["steps"] == 10
+    assert main([*args, "--cold", "--paced", "--json"]) == 2
+    assert "--paced and --cold are alternatives" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "extra", [["--rate-hz", "500"], ["--seconds", "5"], ["--production-limits"], ["--baseline"]]
 )

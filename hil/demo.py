@@ -107,10 +107,13 @@ def _demo(args: argparse.Namespace, controller: str) -> int:
         st = rig.status()
         print(f"daemon up: mode {st['mode']}, authority {st['authority']}, faults {st['faults']}")
         traces = {}
+        ended_in_fault = []  # scenarios whose last attempt ended in FAULT
         for name in args.scenarios:
             print(f"\n▶ {name}", flush=True)
             traces[name] = _run_with_reset(rig, name)
             st = rig.status()
+            if st["mode"] == "FAULT":
+                ended_in_fault.append(f"{name} ({', '.join(st['faults'])})")
             late, worst = (
                 st["loop"].get("lateness_p99_us"),
                 st["loop"].get("lateness_max_since_start_us"),
@@ -125,6 +128,8 @@ def _demo(args: argparse.Namespace, controller: str) -> int:
     # the demo's own exit status reports a process that did not end cleanly (after the
     # figures, which are still worth having)
     failed = []
+    if ended_in_fault:
+        failed.append(f"the controller ended in FAULT in {'; '.join(ended_in_fault)}")
     if rc != 0:
         failed.append(f"the daemon exited with {rc} (0 expected on SIGTERM)")
     if plant_rc not in (0, None):
@@ -142,6 +147,8 @@ def _demo(args: argparse.Namespace, controller: str) -> int:
         print(f"\n{name}: {off.scenario.description}")
         print(f"  {'':<20} {'HIL':>9} {'offline':>9} {'paper':>9}")
         for key, label, unit, nd in ROWS[kind if kind in ROWS else "step"]:
+            if hil.get(key) is None:  # e.g. a step that never settled within ±2 %
+                failed.append(f"{name}: no {label} from the HIL run")
             pv = paper_value(controller, name, key)
             print(f"  {label + ' [' + unit + ']':<20} {_fmt(hil.get(key), nd):>9} "
                   f"{_fmt(off.metrics.get(key), nd):>9} {_fmt(pv, nd):>9}")  # fmt: skip

@@ -529,6 +529,28 @@ def test_serial_over_socat_both_directions(pty_pair: SocatPtyPair) -> None:
 
 
 @needs_socat
+def test_a_reopened_serial_port_does_not_deliver_what_its_pty_held(
+    pty_pair: SocatPtyPair,
+) -> None:
+    """Frames its previous owner left unread (a hung daemon or plant node, restarted) are
+    not delivered as new on the next open: pyserial's open() flushes the tty's input (a
+    review suspected they were; this guards it)."""
+    codec = Codec()
+    with ManagedBus(_serial(pty_pair.a)) as a:
+        b = ManagedBus(_serial(pty_pair.b), receive=LOOP_INPUTS, codec=codec)
+        for i in range(20):
+            assert a.send(_fin(codec, i * 0.5))
+        time.sleep(0.2)  # through socat into b's pty, where its owner does not read (hangs)
+        b.close()  # ... and is restarted
+        with ManagedBus(_serial(pty_pair.b), receive=LOOP_INPUTS, codec=codec) as b2:
+            assert a.send(_fin(codec, 33.0))
+            got = _wait_drain(b2, 1)
+            assert [codec.decode(m)[1]["FinAngle"] for m in got] == [33.0]
+            time.sleep(0.05)
+            assert b2.drain(50) == []
+
+
+@needs_socat
 def test_serial_across_processes(pty_pair: SocatPtyPair) -> None:
     codec = Codec()
     child = (

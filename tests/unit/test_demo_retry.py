@@ -138,3 +138,59 @@ def test_the_demo_fails_when_a_process_did_not_end_cleanly(
     assert demo._demo(args, "pid1") == expected
     if expected:
         assert "fin-hil demo: " in capsys.readouterr().err
+
+
+class _TrippingRig(_StoppingRig):
+    """Every run of a scenario trips (over_travel); a reset clears it until the next run."""
+
+    def __init__(self) -> None:
+        super().__init__(0, 0)
+        self.mode = "STANDBY"
+
+    def status(self) -> dict:
+        faults = ["over_travel"] if self.mode == "FAULT" else []
+        return {"mode": self.mode, "authority": "REMOTE", "faults": faults,
+                "loop": {"lateness_p99_us": 1.0, "lateness_max_since_start_us": 2.0}}  # fmt: skip
+
+    def finctl(self, *args: str) -> tuple[int, str]:
+        self.mode = "STANDBY"
+        return 0, ""
+
+    def wait_for(self, pred, timeout_s: float) -> dict:  # type: ignore[no-untyped-def]
+        pred(self.status())
+        return self.status()
+
+    def run_ccu(self, name: str, show_progress: bool = False) -> Path:
+        self.mode = "FAULT"
+        return Path("unused.npz")
+
+
+def test_the_demo_fails_when_the_controller_ends_in_fault_or_a_figure_is_missing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before: only the processes' exit codes counted; a demo whose every run ended in FAULT
+    with 12 % overshoot and no settling printed its table and returned 0."""
+    import argparse
+    import types
+
+    import hil.demo as demo
+
+    off = types.SimpleNamespace(
+        metrics={"settling_time_s": 0.665, "overshoot_pct": 0.19, "peak_deg": 40.1},
+        scenario=types.SimpleNamespace(kind="step", description="0 -> 40"),
+    )
+    hil = {"settling_time_s": None, "overshoot_pct": 12.0, "peak_deg": 44.8,
+           "plant_stall_max_ms": 3.0}  # fmt: skip
+    monkeypatch.setattr(demo, "HilRig", lambda *a, **k: _TrippingRig())
+    monkeypatch.setattr(demo, "load_plant_trace", lambda path: {})
+    monkeypatch.setattr(demo, "hil_metrics", lambda name, trace, plant: (hil, {}))
+    monkeypatch.setattr(demo, "simulate", lambda name, controller: off)
+    monkeypatch.setattr(demo, "_plot_hil", lambda *a: None)
+    args = argparse.Namespace(
+        out=str(tmp_path), scenarios=["step-0-40"], json=False, controller="mpc",
+        transport="serial",
+    )  # fmt: skip
+    assert demo._demo(args, "mpc") == 1
+    err = capsys.readouterr().err
+    assert "the controller ended in FAULT in step-0-40 (over_travel)" in err
+    assert "step-0-40: no settling time ±2 % from the HIL run" in err

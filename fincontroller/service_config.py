@@ -277,6 +277,8 @@ def _check_names(cfg: ServiceConfig) -> None:
     group = cfg.service.socket_group
     if group is not None and (not group.strip() or group != group.strip()):
         raise ConfigError(f"service.socket_group: {group!r} is blank or has surrounding whitespace")
+    if group is not None and "\0" in group:  # getgrnam() would raise ValueError
+        raise ConfigError(f"service.socket_group: {group!r} contains a NUL character")
 
 
 def validate(cfg: ServiceConfig) -> None:
@@ -425,13 +427,13 @@ def _check_loop_periods_not_set(cfg: ServiceConfig) -> None:
 
 def controller_config(cfg: ServiceConfig) -> ControllerConfig:
     """The controller's config, with the loop rates of the service config imposed on it."""
-    _check_loop_periods_not_set(cfg)
     overrides = [
         *cfg.controller.overrides,
         f"base_tick_s={cfg.base_tick_s!r}",
         f"fin_loop_period_s={1.0 / cfg.loop.fin_rate_hz!r}",
     ]
     try:
+        _check_loop_periods_not_set(cfg)
         ccfg = load_controller_config(cfg.controller.config, overrides)
     except ConfigError as exc:
         raise ConfigError(f"controller: {exc}") from exc

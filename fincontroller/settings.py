@@ -27,28 +27,40 @@ class _Loader(yaml.SafeLoader):
     and refuses a key given twice in one mapping (PyYAML keeps the last one silently: a
     second ``modes:`` section at the end of a file replaced the whole first one)."""
 
-    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
-        if isinstance(node, yaml.MappingNode):
-            first: dict[Any, int] = {}
-            for key_node, _ in node.value:
-                if key_node.tag == "tag:yaml.org,2002:merge":
-                    continue  # '<<' merges are overridden by explicit keys, as YAML says
-                key = self.construct_object(key_node, deep=True)
-                line = key_node.start_mark.line + 1
-                try:
-                    seen = key in first
-                except TypeError:
-                    continue  # an unhashable key: the base class reports it
-                if seen:
+    def construct_document(self, node: yaml.Node) -> Any:
+        _refuse_duplicate_keys(node)  # on the composed tree, before '<<' merges edit it
+        return super().construct_document(node)
+
+
+def _refuse_duplicate_keys(root: yaml.Node) -> None:
+    """A scalar key written twice in one mapping (merged ``<<`` keys aside, which explicit
+    ones override as YAML says) is a ``ConstructorError`` naming both lines."""
+    done: set[int] = set()
+    todo = [root]
+    while todo:
+        node = todo.pop()
+        if id(node) in done:  # an alias: the anchored node once
+            continue
+        done.add(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            todo.extend(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            first: dict[tuple[str, str], int] = {}
+            for key, value in node.value:
+                todo.append(value)
+                if key.tag == "tag:yaml.org,2002:merge" or not isinstance(key, yaml.ScalarNode):
+                    continue
+                line = key.start_mark.line + 1
+                name = (key.tag, key.value)
+                if name in first:
                     raise yaml.constructor.ConstructorError(
                         None,
                         None,
-                        f"line {line}: key {key!r} is given twice in one mapping (first on "
-                        f"line {first[key]}); only one may stay",
+                        f"line {line}: key {key.value!r} is given twice in one mapping (first "
+                        f"on line {first[name]}); only one may stay",
                         None,
                     )
-                first[key] = line
-        return super().construct_mapping(node, deep=deep)
+                first[name] = line
 
 
 _Loader.add_implicit_resolver(

@@ -170,6 +170,8 @@ class ControllerConfig:
                 "angle of full pump displacement"
             )
         for name, preset in self.pid_presets.items():
+            if name == "mpc":  # the controller name of the ESO-based MPC: it would be shadowed
+                raise ConfigError("pid_presets.mpc: 'mpc' names the MPC controller; choose another")
             if preset.kp == preset.ki == preset.kd == 0.0:
                 raise ConfigError(f"pid_presets.{name}: kp, ki and kd are all 0 (no control)")
         ratio = self.fin_loop_period_s / self.base_tick_s

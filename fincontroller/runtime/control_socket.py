@@ -239,7 +239,10 @@ def _lock_socket_path(path: Path) -> int:
     socket and both ran. The lock closes the window (it is released with the process, so a
     crashed daemon leaves nothing that blocks the next start)."""
     lock_path = path.with_name(path.name + ".lock")
-    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    try:  # read-only is enough for flock, so a lock file another user made still serves
+        fd = os.open(lock_path, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        raise OSError(f"{lock_path}: cannot open the socket's lock file: {exc.strerror}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

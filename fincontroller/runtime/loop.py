@@ -67,6 +67,8 @@ RATE_MAX_AGE_NS = 80_000_000
 RATE_DEADBAND_RAD_S = math.radians(5.0)
 NODE_BOOT, NODE_OPERATIONAL, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = range(5)
 NODE_STATE_NAMES = ("BOOT", "OPERATIONAL", "DEGRADED", "FAULT", "STOPPING")
+#: an HpuStatus flag's change counts once it has held this many frames in a row (30 ms)
+HPU_FLAG_FRAMES = 3
 #: status["hpu"]: the last HpuStatus frame (besides ``fresh``)
 HPU_STATUS_KEYS = (
     "line_pressure_max_mpa",
@@ -398,6 +400,8 @@ class ControlLoop:
         self.valve_a = 0.0
         self.hpu_motor_running = -1  # HpuStatus.MotorRunning, -1 before the first frame
         self.hpu_filter_clogged = -1  # HpuStatus.FilterClogged, likewise
+        self._hpu_motor_streak = 0  # frames in a row that disagree with the flag's value
+        self._hpu_filter_streak = 0
         # counters
         self.ticks = 0
         self.overruns = 0
@@ -863,9 +867,7 @@ class ControlLoop:
                 x.charge_pressure_pa = v[i_charge] * 1e6
                 x.oil_level = v[i_level] * 0.01
                 x.oil_temp_c = v[i_temp]
-                motor, clogged = int(v[i_motor]), int(v[i_filter])
-                if motor != self.hpu_motor_running or clogged != self.hpu_filter_clogged:
-                    self._hpu_flags_changed(motor, clogged)
+                self._hpu_flags_seen(int(v[i_motor]), int(v[i_filter]))
                 x.hpu_last_ns = now
             elif fid == ccu_id:
                 i_cmd, i_speed, i_mode, i_reset = self._i_ccu
@@ -981,22 +983,35 @@ class ControlLoop:
         self._log_decision(f"{source.value}_reset", d, "STANDBY", was)
         return d
 
-    def _hpu_flags_changed(self, motor: int, clogged: int) -> None:
-        """Log the HPU's motor and filter flags when they change: a stopped motor (no flow:
-        requests for an active mode are refused, see :meth:`_conditions`) and a clogged
-        filter are warnings; their clearing is news (not the first frame's healthy state)."""
-        if motor != self.hpu_motor_running:
-            if motor == 0:
-                self.log.put("hpu_motor_stopped", {"mode": self.modes.mode.name})
-            elif self.hpu_motor_running == 0:
-                self.log.put("hpu_motor_started", {"mode": self.modes.mode.name})
-            self.hpu_motor_running = motor
-        if clogged != self.hpu_filter_clogged:
-            if clogged:
-                self.log.put("hpu_filter_clogged", {})
-            elif self.hpu_filter_clogged == 1:
-                self.log.put("hpu_filter_clean", {})
-            self.hpu_filter_clogged = clogged
+    def _hpu_flags_seen(self, motor: int, clogged: int) -> None:
+        """The HPU's motor and filter flags of one HpuStatus frame. A change counts once the
+        new value has held for ``HPU_FLAG_FRAMES`` frames in a row (the first frame's values
+        at once), so a chattering switch neither floods the log nor flips the refusal of
+        active modes (:meth:`_conditions`) at the frame rate. A stopped motor (no flow) and a
+        clogged filter are logged as warnings; their clearing is news, the first frame's
+        healthy state is not."""
+        if motor == self.hpu_motor_running:
+            self._hpu_motor_streak = 0
+        else:
+            self._hpu_motor_streak += 1
+            if self.hpu_motor_running < 0 or self._hpu_motor_streak >= HPU_FLAG_FRAMES:
+                if motor == 0:
+                    self.log.put("hpu_motor_stopped", {"mode": self.modes.mode.name})
+                elif self.hpu_motor_running == 0:
+                    self.log.put("hpu_motor_started", {"mode": self.modes.mode.name})
+                self.hpu_motor_running = motor
+                self._hpu_motor_streak = 0
+        if clogged == self.hpu_filter_clogged:
+            self._hpu_filter_streak = 0
+        else:
+            self._hpu_filter_streak += 1
+            if self.hpu_filter_clogged < 0 or self._hpu_filter_streak >= HPU_FLAG_FRAMES:
+                if clogged:
+                    self.log.put("hpu_filter_clogged", {})
+                elif self.hpu_filter_clogged == 1:
+                    self.log.put("hpu_filter_clean", {})
+                self.hpu_filter_clogged = clogged
+                self._hpu_filter_streak = 0
 
     def _log_decision(self, event: str, d: Decision, target: str, was: Mode) -> None:
         self.log.put(

@@ -118,6 +118,16 @@ def test_yaml_errors(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_yaml(tmp_path / "missing.yaml")
     assert parse_override("a.b=1e9") == ("a.b", 1e9)
+    # '<<' merges (anchored mappings merged elsewhere) are no duplicates
+    merged = tmp_path / "merged.yaml"
+    merged.write_text(
+        "a: {b: &b {<<: {x: 0}, x: 1}}\nd: {<<: *b}\ns: [&q {y: 1}, {<<: *q, y: 2}]\n"
+    )
+    assert load_yaml(merged) == {"a": {"b": {"x": 1}}, "d": {"x": 1}, "s": [{"y": 1}, {"y": 2}]}
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("top:\n  k: 1\n  'k': 2\n")
+    with pytest.raises(ConfigError, match="line 3: key 'k' is given twice in one mapping"):
+        load_yaml(twice)
     with pytest.raises(ConfigError, match="fin_loop_period_s: expected a finite number, got nan"):
         load_controller_config(overrides=["fin_loop_period_s=.nan"])
 

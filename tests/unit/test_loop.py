@@ -1911,7 +1911,7 @@ def test_a_stopped_hpu_motor_is_logged_shown_and_refuses_active_modes(rig: Rig) 
     assert not [e for e, _ in rig.events if e.startswith("hpu_")]  # the healthy first frame
     rig.script.motor_running = False
     rig.script.filter_clogged = True
-    rig.tick(20)
+    rig.tick(40)  # a change counts after three HpuStatus frames
     rig.flush()
     events = [e for e, _ in rig.events]
     assert events.count("hpu_motor_stopped") == 1 and events.count("hpu_filter_clogged") == 1
@@ -1928,7 +1928,7 @@ def test_a_stopped_hpu_motor_is_logged_shown_and_refuses_active_modes(rig: Rig) 
     assert rig.mode is Mode.STANDBY
     rig.script.motor_running = True
     rig.script.filter_clogged = False
-    rig.tick(20)
+    rig.tick(40)
     rig.flush()
     assert [e for e, _ in rig.events].count("hpu_motor_started") == 1
     assert "hpu_filter_clean" in [e for e, _ in rig.events]
@@ -1944,3 +1944,28 @@ def test_the_hpu_status_is_null_before_its_first_frame() -> None:
     assert set(hpu) == {"fresh", *loop_mod.HPU_STATUS_KEYS}
     assert "no HpuStatus received" in finctl.format_status(r.status())
     r.close()
+
+
+def test_a_chattering_hpu_flag_neither_floods_the_log_nor_flips_the_refusal(rig: Rig) -> None:
+    """Before (earlier today): every change of MotorRunning was an event, 99 in a second of
+    a flag toggling on every HpuStatus frame, and the refusal of active modes flipped at
+    the frame rate. A change counts once it holds for three frames."""
+    active_rig(rig)
+    flips = iter(range(1_000_000))
+
+    def toggle(_d: object) -> None:
+        if next(flips) % 10 == 0:  # the node sends HpuStatus every 10th tick
+            rig.script.motor_running = not rig.script.motor_running
+
+    rig.clock.hooks.append(toggle)
+    rig.tick(1000)
+    rig.flush()
+    assert not [e for e, _ in rig.events if e.startswith("hpu_motor")]
+    rig.clock.hooks.remove(toggle)
+    rig.script.motor_running = False
+    rig.tick(25)  # two frames: not yet
+    rig.flush()
+    assert not [e for e, _ in rig.events if e.startswith("hpu_motor")]
+    rig.tick(10)  # the third
+    rig.flush()
+    assert [e for e, _ in rig.events if e.startswith("hpu_motor")] == ["hpu_motor_stopped"]

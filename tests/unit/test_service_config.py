@@ -80,6 +80,11 @@ def test_override_of_a_defaulted_key(tmp_path: Path) -> None:
         (MINIMAL, ["realtime.cpu_affinity=[]"], "realtime.cpu_affinity: an empty list"),
         (
             MINIMAL,
+            ['service.socket_group="a\\0b"'],
+            "service.socket_group: 'a\\x00b' contains a NUL",
+        ),
+        (
+            MINIMAL,
             ["supervision.e2e_window_frames=4"],
             "supervision.e2e_trip_in_window: 5 must not exceed supervision.e2e_window_frames (4)",
         ),
@@ -301,8 +306,22 @@ def test_a_site_pid_preset_can_be_selected_and_an_unknown_name_is_refused(
         write(tmp_path, MINIMAL + f"controller: {{name: pid3, config: {ctl}}}\n")
     )
     assert controller_config(cfg).pid_presets["pid3"].kp == 0.6
+    ctl.write_text(
+        "pid_presets:\n  mpc: {kp: 0.6, ki: 1.5, kd: 0.003, beta: 0.9, integral_limit: 0.2}\n"
+    )
+    cfg = load_service_config(
+        write(tmp_path, MINIMAL + f"controller: {{name: mpc, config: {ctl}}}\n")
+    )
+    with pytest.raises(ConfigError, match=r"pid_presets\.mpc: 'mpc' names the MPC controller"):
+        controller_config(cfg)  # before: the preset silently replaced the MPC
     cfg = load_service_config(write(tmp_path, MINIMAL), ["controller.name=lqr"])
     with pytest.raises(ConfigError, match=r"controller\.name: 'lqr' is not available"):
+        controller_config(cfg)
+
+
+def test_a_malformed_controller_override_is_named_under_controller(tmp_path: Path) -> None:
+    cfg = load_service_config(write(tmp_path, MINIMAL + "controller: {overrides: [nonsense]}\n"))
+    with pytest.raises(ConfigError, match=r"^controller: override 'nonsense'"):
         controller_config(cfg)
 
 

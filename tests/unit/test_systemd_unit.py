@@ -31,7 +31,8 @@ def test_one_blas_thread_and_a_watchdog_the_daemon_feeds() -> None:
     env = " ".join(d["Environment"]).split()
     assert "OPENBLAS_NUM_THREADS=1" in env and "OMP_NUM_THREADS=1" in env
     assert d["WatchdogSec"] == ["2s"] and d["Type"] == ["notify"]
-    # the config check before the start uses the same file as the start itself
-    (pre,) = d["ExecStartPre"]
+    # no ExecStartPre= check: its exit 2 would not be matched by RestartPreventExitStatus=
+    # (main process only), so a refused configuration would be restarted to the start limit
+    assert "ExecStartPre" not in d
     (start,) = d["ExecStart"]
-    assert pre == start + " --check"
+    assert start.endswith("fincontroller run --config /etc/fincontroller/fincontroller.yaml")

@@ -36,6 +36,7 @@ from hil.stalls import report_stall
 
 START, END = 0xAA, 0xBB
 HEADER = 10  # start, timestamp (4), dlc, id (4)
+RTR_FLAG = 0x40000000  # in the id word of python-can's serial framing (as CAN_RTR_FLAG)
 STALL_REPORT_S = 0.05  # a gap between two turns of the loop this long is reported on stderr
 
 
@@ -143,6 +144,16 @@ class SerialCanHub:
         self._thread = threading.Thread(target=self.run, name="can-hub", daemon=True)
         self._thread.start()
         return self
+
+    def counters_line(self) -> str:
+        """One line of the hub's counters, per port (printed at exit; before, nothing told
+        that frames were lost to a node that did not read or bytes dropped as garbage)."""
+        ports = "; ".join(
+            f"port{i}: in {p.frames_in}, lost {p.frames_lost}, filtered {p.filtered}, "
+            f"dropped bytes {p.dropped_bytes}"
+            for i, p in enumerate(self.ports)
+        )
+        return f"can-hub: forwarded {self.frames_forwarded} frames; {ports}"
 
     def stop(self) -> None:
         self._stop.set()
@@ -257,7 +268,12 @@ class SerialCanHub:
             if other.accept is None:
                 self._write(other, frames)
                 continue
-            keep = [f for f in frames if int.from_bytes(f[6:10], "little") in other.accept]
+            # the ID word without the RTR flag: a remote frame for an accepted ID passes, as
+            # with socketcan's filters (before it was dropped); extended IDs and error frames
+            # keep their flag bits and match no 11-bit filter entry
+            keep = [
+                f for f in frames if int.from_bytes(f[6:10], "little") & ~RTR_FLAG in other.accept
+            ]
             other.filtered += len(frames) - len(keep)
             if keep:
                 self._write(other, keep)
@@ -311,6 +327,7 @@ def main(args: argparse.Namespace) -> int:
     with hub:
         while not stop:
             time.sleep(0.05)
+    print(hub.counters_line(), file=sys.stderr, flush=True)  # the rig keeps it in hub.log
     return 0
 
 

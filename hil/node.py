@@ -160,7 +160,7 @@ class PlantNode:
         self.counts = {
             "valve_commands": 0, "valve_e2e_errors": 0, "valve_timeouts": 0,
             "ccu_commands": 0, "unknown_frames": 0, "late_ticks": 0, "frames_sent": 0,
-            "frozen_ms": 0,
+            "send_failures": 0, "frozen_ms": 0,
         }  # fmt: skip
         self.longest_freeze_ms = 0
         self._valve_timed_out = False
@@ -170,6 +170,7 @@ class PlantNode:
         self._flood_credit = 0.0
         self._garbage_credit = 0.0
         self._trace: list[tuple[float, ...]] = []
+        self._keep_trace = bool(cfg.node.trace)  # the ground truth is written only then
         self.reload_faults = False
 
     # -- receive
@@ -226,10 +227,11 @@ class PlantNode:
             self.swash_meas = self.swash_sensor.sample(self.plant.swash_angle_rad)
             self._samples.append((self.fin_meas, self.swash_meas))
             st = self.plant.state
-            self._trace.append(
-                (time.monotonic(), st.fin_rad, self.plant.swash_angle_rad, self.valve_a,
-                 st.p_a_pa, st.p_b_pa, self.speed_kn, self.plant.time_s)
-            )  # fmt: skip
+            if self._keep_trace:  # else it grew by a row a tick, ~1 GB an hour, unwritten
+                self._trace.append(
+                    (time.monotonic(), st.fin_rad, self.plant.swash_angle_rad, self.valve_a,
+                     st.p_a_pa, st.p_b_pa, self.speed_kn, self.plant.time_s)
+                )  # fmt: skip
 
     # -- send
     def _sensor_frame(self, which: str, enc: Any, value_rad: float, f: dict[str, float]) -> None:
@@ -237,8 +239,7 @@ class PlantNode:
             return
         last = self._last_fin_msg if which == "fin" else self._last_swash_msg
         if f"{which}_frozen" in f and last is not None:
-            self.bus.send(last)
-            self.counts["frames_sent"] += 1
+            self._send(last)
             return
         value = value_rad
         noise = f.get(f"{which}_noise")
@@ -263,8 +264,15 @@ class PlantNode:
             self._last_fin_msg = msg
         else:
             self._last_swash_msg = msg
-        self.bus.send(msg)
-        self.counts["frames_sent"] += 1
+        self._send(msg)
+
+    def _send(self, msg: can.Message) -> None:
+        """Send and count: ``frames_sent`` only what the bus took (before, every attempt,
+        so a dead bus showed thousands of frames sent), ``send_failures`` the rest."""
+        if self.bus.send(msg):
+            self.counts["frames_sent"] += 1
+        else:
+            self.counts["send_failures"] += 1
 
     def _due(self, every: int, ticks: int) -> bool:
         """One or more ``every``-tick period boundaries were crossed since the last call
@@ -291,11 +299,9 @@ class PlantNode:
                 f.get("oil_level", self.cfg.node.oil_level_pct),
                 f.get("oil_temperature", self.cfg.node.oil_temperature_c),
             )
-            self.bus.send(msg)
-            self.counts["frames_sent"] += 1
+            self._send(msg)
         if self._due(100, ticks):  # PlantHeartbeat: 100 ms
-            self.bus.send(self.enc_hb.pack(1.0, self.t_s))
-            self.counts["frames_sent"] += 1
+            self._send(self.enc_hb.pack(1.0, self.t_s))
 
     def _send_junk(self, f: dict[str, float], elapsed_s: float) -> None:
         if "flood" in f:

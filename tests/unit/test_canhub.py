@@ -106,6 +106,41 @@ def test_the_frames_a_node_sends_right_after_opening_its_port_are_forwarded(
     assert got == [0, 1, 2, 3, 4]
 
 
+def test_a_filtered_port_gets_remote_frames_for_its_ids_and_the_counters_are_told(
+    tmp_path: Path,
+) -> None:
+    """Before: the filter compared the whole ID word, flags included, so a remote frame
+    for an accepted ID was dropped (socketcan's filter passes it); and the hub's counters
+    were never shown."""
+    import time
+
+    import can
+
+    with SerialCanHub(2, tmp_path / "bus", {1: frozenset({0x10})}) as hub:
+        rx = can.Bus(interface="serial", channel=hub.links[1], timeout=0.01)
+        try:
+            time.sleep(0.1)
+            tx = can.Bus(interface="serial", channel=hub.links[0])
+            try:
+                tx.send(can.Message(arbitration_id=0x10, is_remote_frame=True, dlc=0,
+                                    is_extended_id=False))  # fmt: skip
+                tx.send(can.Message(arbitration_id=0x10, is_extended_id=True, data=b"x"))
+                tx.send(can.Message(arbitration_id=0x11, is_extended_id=False, data=b"y"))
+                tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=b"z"))
+                got: list[can.Message] = []
+                deadline = time.monotonic() + 2.0
+                while len(got) < 2 and time.monotonic() < deadline:
+                    if (msg := rx.recv(0.01)) is not None:
+                        got.append(msg)
+            finally:
+                tx.shutdown()
+        finally:
+            rx.shutdown()
+        line = hub.counters_line()
+    assert [(m.is_remote_frame, bytes(m.data)) for m in got] == [(True, b""), (False, b"z")]
+    assert "forwarded 4 frames" in line and "port1: in 0, lost 0, filtered 2" in line
+
+
 def test_the_hub_process_exits_0_on_sigterm_and_sigint(tmp_path: Path) -> None:
     """The signal handlers only set a flag (an Event.set() there can deadlock the main
     thread's wait); the hub must still notice within its 50 ms poll and exit cleanly."""

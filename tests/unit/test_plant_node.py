@@ -57,3 +57,32 @@ def test_periodic_frames_keep_their_cycle_through_catch_up_ticks() -> None:
     finally:
         node.bus.close()
         rx.shutdown()
+
+
+def test_sends_the_bus_refuses_are_failures_not_frames_sent_and_no_trace_is_kept() -> None:
+    """Before: every send() call counted in frames_sent, whatever it returned (a dead bus
+    showed thousands of frames sent), and the ground-truth trace grew by a row a tick
+    also without ``node.trace``."""
+    node, rx = _node()
+    try:
+        node.tick(20)
+        sent = node.counts["frames_sent"]
+        assert sent > 0 and node.counts["send_failures"] == 0
+        node.bus.send = lambda msg: False  # type: ignore[method-assign]
+        node.tick(20)
+        assert node.counts["frames_sent"] == sent and node.counts["send_failures"] > 0
+        assert node._trace == []  # node.trace is not set
+    finally:
+        node.bus.close()
+        rx.shutdown()
+
+
+def test_a_counter_jump_of_one_is_refused() -> None:
+    import pytest
+
+    from fincontroller.settings import ConfigError
+    from hil.faults import parse_fault
+
+    with pytest.raises(ConfigError, match="fin_counter_jump step 1 is no jump"):
+        parse_fault("fin_counter_jump=1")
+    assert parse_fault("fin_counter_jump=2").value == 2 and parse_fault("swash_counter_jump")

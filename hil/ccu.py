@@ -165,9 +165,15 @@ def run_scenario(
         ccu.cycle()
         sleep(period)
         if time.monotonic() > t_wait:
+            bus = ccu.bus
+            down = (
+                f"; the CCU's own bus is down ({bus.last_error})"
+                if not getattr(bus, "healthy", True)
+                else ""
+            )  # before: a dead bus read as a controller that never came up
             raise ControllerNotReadyError(
                 f"controller never reached STANDBY within {ready_timeout_s:g} s "
-                f"(status {ccu.status_mode})"
+                f"(status {ccu.status_mode}){down}"
             )
     start_mode = "CONVENTIONAL" if sc.name == "park" else scenario_mode(sc)
     if not request_mode(ccu, start_mode, sleep, stop=stop):

@@ -53,3 +53,20 @@ def test_the_cadence_keeps_the_period_on_average_whatever_each_cycle_costs() -> 
         cadence.wait()
     mean = (time.monotonic() - t0) / 50
     assert 0.0099 < mean < 0.0125, mean  # a plain sleep would give ≥ 0.013 (generous: a stall)
+
+
+def test_a_ccu_whose_bus_is_down_says_so_when_the_controller_never_answers() -> None:
+    """Before: a CCU on a port that does not exist said only that the controller never
+    reached STANDBY (status UNKNOWN), as if the controller were at fault."""
+    import pytest
+
+    from fincontroller.can.bus import BusConfig, ManagedBus
+    from hil.ccu import Ccu, ControllerNotReadyError, run_scenario
+    from hil.scenarios import get_scenario
+
+    bus = ManagedBus(BusConfig(interface="serial", channel="/nonexistent/ccu-port"))
+    try:
+        with pytest.raises(ControllerNotReadyError, match="the CCU's own bus is down"):
+            run_scenario(Ccu(bus), get_scenario("step-0-40"), ready_timeout_s=0.1)
+    finally:
+        bus.close()

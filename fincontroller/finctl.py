@@ -181,7 +181,8 @@ def format_status(s: dict[str, Any]) -> str:
         f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
         f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "
         f"overruns {lp.get('overruns')}",
-        f"counts       e2e errors {s.get('e2e_errors')}, implausible samples "
+        f"counts       e2e errors {s.get('e2e_errors')}, foreign valve commands "
+        f"{s.get('foreign_valve_commands')}, implausible samples "
         f"{s.get('implausible_samples')}, solver fallbacks {law.get('solver_fallbacks')}, "
         f"estimator resets {law.get('estimator_resets')}, rejected inputs "
         f"{law.get('rejected_inputs')}",

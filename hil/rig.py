@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from fincontroller.can.codec import LOOP_INPUTS, Codec
+from fincontroller.can.codec import LOOP_RECEIVES, Codec
 from hil.params import load_plant_params
 from hil.scenarios import Scenario, get_scenario
 from hil.sim import scenario_metrics
@@ -40,7 +40,7 @@ PLANT, DAEMON, CCU, LOGGER, LISTENER, INJECTOR = 0, 1, 2, 3, 4, 5
 PORTS = 6
 ACCEPT = {
     PLANT: ("ValveCommand", "CcuCommand"),
-    DAEMON: LOOP_INPUTS,  # every frame the daemon's loop reads (CcuHeartbeat was left out)
+    DAEMON: LOOP_RECEIVES,  # what the daemon's own bus accepts (CcuHeartbeat was left out)
     CCU: ("ControllerStatus",),
     LISTENER: ("ControllerStatus", "ValveCommand", "FinAngleSensor", "SwashAngleSensor"),
 }  # the logger (port 3) records everything; the injector (port 5) only sends

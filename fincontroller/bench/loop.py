@@ -164,7 +164,7 @@ def run_bench(
     production_limits: bool = False,
 ) -> dict[str, Any]:
     from fincontroller.can.bus import ManagedBus
-    from fincontroller.can.codec import LOOP_INPUTS, Codec
+    from fincontroller.can.codec import LOOP_RECEIVES, Codec
     from fincontroller.control.registry import available_controllers, build_fin_servo
     from fincontroller.runtime.loop import ControlLoop, RealClock, percentiles_us
     from fincontroller.runtime.rt import apply_thread_settings, freeze_gc
@@ -188,7 +188,7 @@ def run_bench(
     name = controller or ("mpc" if "mpc" in available_controllers(ccfg) else "pid1")
     servo = build_fin_servo(name, ccfg)
     codec = Codec(cfg.can.dbc)
-    bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+    bus = ManagedBus(bus_config(cfg), receive=LOOP_RECEIVES, codec=codec)
     bus.reconnect_in_background()  # as the service does (idle while the bus is up)
     node = PlantNode(channel, 1.0 / rate_hz)
     clock = LockstepClock(RealClock(spin_ns=cfg.loop.spin_us * 1000), node)
@@ -319,7 +319,7 @@ def measure_allocations(
     from array import array
 
     from fincontroller.can.bus import ManagedBus
-    from fincontroller.can.codec import LOOP_INPUTS, Codec
+    from fincontroller.can.codec import LOOP_RECEIVES, Codec
     from fincontroller.control.registry import build_fin_servo
     from fincontroller.runtime.loop import ControlLoop, FakeClock, percentiles_us
     from fincontroller.service_config import bus_config, controller_config, service_config_from
@@ -334,7 +334,7 @@ def measure_allocations(
     cfg = service_config_from(tree, list(overrides))
     servo = build_fin_servo(controller, controller_config(cfg))
     codec = Codec(cfg.can.dbc)
-    real_bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+    real_bus = ManagedBus(bus_config(cfg), receive=LOOP_RECEIVES, codec=codec)
     bus = DeferredBus(real_bus) if deferred else real_bus
     node = PlantNode(channel, 1.0 / rate_hz, lockstep=True)
     clock = FakeClock()

@@ -43,6 +43,10 @@ LOOP_INPUTS: tuple[str, ...] = (
     "CcuCommand",
     "CcuHeartbeat",
 )
+#: what the loop's bus accepts: its inputs, and ValveCommand, which on a bus where the
+#: controller does not receive its own frames only another sender can have sent (a second
+#: master commanding the valve: counted and reported, never obeyed)
+LOOP_RECEIVES: tuple[str, ...] = (*LOOP_INPUTS, "ValveCommand")
 #: the frames the controller sends
 CONTROLLER_OUTPUTS: tuple[str, ...] = (
     "ValveCommand",

@@ -195,6 +195,7 @@ STATUS_FIELDS = (
     "rejected_inputs",
     "bus_healthy",
     "stopping",
+    "foreign_valve_commands",
     "hpu_fresh",
     "hpu_pressure_pa",
     "hpu_charge_pa",
@@ -348,6 +349,13 @@ class ControlLoop:
         self._rate_anchor_ns = self._rate_prev_ns = -(1 << 62)
         self._rate_anchor = self._rate_prev = 0.0
         self._bus_errors_logged = 0  # the bus's error count in the last bus_errors event
+        # ValveCommand frames received: another sender commands the valve (a second master;
+        # the service's bus never hands back its own frames: bus_config leaves
+        # receive_own_messages off)
+        self._foreign_valve_id = codec.frame_id("ValveCommand")
+        self.foreign_valve_commands = 0
+        self._foreign_logged = 0  # the count in the last foreign_valve_command event
+        self._foreign_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         self._silence_ns = {
             self._ids["FinAngleSensor"]: round(self.sup.limits.fin_timeout_s * 1e9),
@@ -817,8 +825,12 @@ class ControlLoop:
         # a FAULT one was refused and, edge-triggered, never tried again.
         pending_mode = -1
         pending_reset = 0
+        foreign_id = self._foreign_valve_id
         for msg in self.bus.drain(limit, self._rx):
             fid = msg.arbitration_id
+            if fid == foreign_id:  # not ours (our own frames do not come back): never obeyed
+                self.foreign_valve_commands += 1
+                continue
             try:
                 v = decode(msg)
             except E2EError as exc:
@@ -882,6 +894,13 @@ class ControlLoop:
                 self.ccu_hb_last_ns = now
         if pending_mode >= 0:
             self._ccu_request(pending_mode, pending_reset)
+        if self.foreign_valve_commands != self._foreign_logged and now >= self._foreign_log_due_ns:
+            self.log.put(
+                "foreign_valve_command",
+                {"count": self.foreign_valve_commands, "mode": self.modes.mode.name},
+            )
+            self._foreign_logged = self.foreign_valve_commands
+            self._foreign_log_due_ns = now + 1_000_000_000
 
     def _ccu_heartbeat_fresh(self, now: int) -> bool:
         """A CCU heartbeat arrived within its timeout."""
@@ -1189,6 +1208,7 @@ class ControlLoop:
             b.rejected_inputs = tel.rejected_inputs
             b.bus_healthy = self.x.bus_healthy  # as supervision saw it: open and proven
             b.stopping = self.stopping
+            b.foreign_valve_commands = self.foreign_valve_commands
             x = self.x
             b.hpu_fresh = x.hpu_last_ns >= 0 and not self.sup.hpu_stale
             b.hpu_pressure_pa = x.system_pressure_pa
@@ -1248,6 +1268,8 @@ class ControlLoop:
             # per input frame (ints the loop increments: a copy, read off the RT thread)
             "e2e_errors_by_frame": dict(self.e2e_errors),
             "implausible_samples": s["implausible_samples"],
+            # ValveCommand frames from another sender (a second master on the bus)
+            "foreign_valve_commands": s["foreign_valve_commands"],
             "fin_law": {  # the law's cumulative counts (FinLoopTelemetry)
                 "solver_fallbacks": s["solver_fallbacks"],
                 "estimator_resets": s["estimator_resets"],

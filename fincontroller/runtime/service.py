@@ -45,6 +45,7 @@ WARNING_EVENTS = frozenset(
         "tick_error",
         "hpu_motor_stopped",
         "hpu_filter_clogged",
+        "foreign_valve_command",
     }
 )
 
@@ -177,7 +178,7 @@ class Service:
 
     def run(self) -> int:
         from fincontroller.can.bus import ManagedBus
-        from fincontroller.can.codec import LOOP_INPUTS, Codec
+        from fincontroller.can.codec import LOOP_RECEIVES, Codec
         from fincontroller.control.registry import build_fin_servo
         from fincontroller.runtime.control_socket import ControlServer
         from fincontroller.runtime.logqueue import LogQueue
@@ -195,7 +196,7 @@ class Service:
             return EXIT_STARTUP
         logq = LogQueue(output=self.output)
         logq.start(self._sink)
-        bus = ManagedBus(bus_config(cfg), receive=LOOP_INPUTS, codec=codec)
+        bus = ManagedBus(bus_config(cfg), receive=LOOP_RECEIVES, codec=codec)
         bus.reconnect_in_background()  # from this (non-real-time) thread; bus.close() stops it
         if not bus.healthy:  # the loop reports it as the bus fault and keeps retrying
             log.warning("bus_down", interface=cfg.can.interface, error=bus.last_error)

@@ -16,7 +16,7 @@ from typing import Any
 import can
 
 from fincontroller.can.bus import ManagedBus
-from fincontroller.can.codec import LOOP_INPUTS, Codec, FrameLayout, frame_crc
+from fincontroller.can.codec import LOOP_RECEIVES, Codec, FrameLayout, frame_crc
 from fincontroller.control.fin import FinServo
 from fincontroller.control.registry import build_fin_servo
 from fincontroller.runtime.loop import ControlLoop, FakeClock, Request
@@ -102,7 +102,9 @@ class Rig:
         self.cfg = service_config_from(tree, overrides)
         self.codec = Codec()
         self.servo = servo or build_fin_servo(self.cfg.controller.name, controller_config(self.cfg))
-        bus = ManagedBus(bus_config(self.cfg), receive=LOOP_INPUTS, codec=self.codec, opener=opener)
+        bus = ManagedBus(
+            bus_config(self.cfg), receive=LOOP_RECEIVES, codec=self.codec, opener=opener
+        )
         self.bus = bus_wrapper(bus) if bus_wrapper else bus
         self.clock = FakeClock()
         self.loop = ControlLoop(self.cfg, self.servo, self.bus, self.codec, self.clock)

@@ -1969,3 +1969,22 @@ def test_a_chattering_hpu_flag_neither_floods_the_log_nor_flips_the_refusal(rig:
     rig.tick(10)  # the third
     rig.flush()
     assert [e for e, _ in rig.events if e.startswith("hpu_motor")] == ["hpu_motor_stopped"]
+
+
+def test_a_second_master_commanding_the_valve_is_counted_and_reported(rig: Rig) -> None:
+    """ValveCommand frames from another sender (a second controller or a test tool on the
+    bus) are never obeyed; before, they were filtered out unseen (the valve driver would
+    have got two masters' commands and nobody was told). Counted in status and finctl, one
+    warning event a second at most."""
+    active_rig(rig, 5.0)
+    assert rig.status()["foreign_valve_commands"] == 0  # our own frames do not come back
+    enc = rig.node_codec.encoder("ValveCommand")
+    for _ in range(1500):
+        rig.node.send(enc.pack(1.0, 10.0))
+        rig.tick()
+    rig.flush()
+    s = rig.status()
+    assert s["foreign_valve_commands"] == 1500 and s["mode"] == "LOCAL"
+    events = [f for e, f in rig.events if e == "foreign_valve_command"]
+    assert len(events) == 2 and events[0]["count"] == 1  # at 0 s and 1 s
+    assert "foreign valve commands 1500" in finctl.format_status(s)

@@ -154,7 +154,8 @@ def test_sigterm_during_motion_neutral_exit_0_clean_restart(session):
 def test_garbage_on_the_bus_is_counted_and_harmless(session):
     """Random IDs, lengths and payloads at several kHz (seeded): no crash, no trip, control goes on,
     and every bad frame that reaches the daemon (its acceptance filter passes only its input
-    IDs, as socketcan's would) is counted as an E2E error."""
+    IDs and ValveCommand, as socketcan's would) is counted as an E2E error, every
+    ValveCommand as a foreign one."""
     import can
     import numpy as np
 
@@ -164,7 +165,8 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
 
     rig = session.rig
     codec = Codec()
-    inputs = set(codec.frame_ids(ACCEPT[DAEMON]))
+    valve_id = codec.frame_id("ValveCommand")  # passed too: counted as a second master's
+    inputs = set(codec.frame_ids(ACCEPT[DAEMON])) - {valve_id}
     session.local_setpoint(10.0)
     rig.wait_for(lambda st: abs(st["fin_angle_deg"] - 10.0) < 0.5, 5.0)
     before = rig.status()
@@ -178,7 +180,7 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
         can.Message(arbitration_id=int(i), data=payloads[k, :d].tobytes(), is_extended_id=False)
         for k, (i, d) in enumerate(zip(ids, lengths, strict=True))
     ]
-    sent = bad_for_daemon = 0
+    sent = bad_for_daemon = foreign = foreign_uncertain = 0
     uncertain = 0  # send() reported a tty timeout: the frame may or may not have left
     time.sleep(0.1)  # the hub notices a newly opened port within 20 ms
     t0 = time.monotonic()
@@ -187,6 +189,13 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     try:
         while time.monotonic() < t_end and k < n:
             for msg in frames[k : k + 8]:  # bursts of 8, then 1 ms
+                if msg.arbitration_id == valve_id:  # any content: a foreign ValveCommand
+                    if bus.send(msg):
+                        sent += 1
+                        foreign += 1
+                    else:
+                        foreign_uncertain += 1
+                    continue
                 bad = False
                 if msg.arbitration_id in inputs:
                     try:
@@ -210,6 +219,7 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     time.sleep(0.2)
     st = rig.status()
     counted = st["e2e_errors"] - before["e2e_errors"]
+    counted_foreign = st["foreign_valve_commands"] - before["foreign_valve_commands"]
     print(f"garbage: {sent} frames at {rate:.0f}/s, {bad_for_daemon} bad with the daemon's IDs"
           f" (+{uncertain} uncertain), {counted} counted")  # fmt: skip
     assert rig.daemon is not None and rig.daemon.poll() is None
@@ -218,6 +228,7 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     assert rate > 2000  # several kHz (5 kHz measured here with other work running)
     assert bad_for_daemon > 0
     assert bad_for_daemon <= counted <= bad_for_daemon + uncertain
+    assert foreign <= counted_foreign <= foreign + foreign_uncertain
 
 
 def test_flood_of_unrelated_frames_keeps_loop_timing(session):

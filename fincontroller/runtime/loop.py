@@ -48,7 +48,7 @@ from fincontroller.runtime.modes import (
     ModeMachine,
     Source,
 )
-from fincontroller.runtime.supervision import Inputs, Level, Supervisor
+from fincontroller.runtime.supervision import DebouncedFlag, Inputs, Level, Supervisor
 from fincontroller.service_config import ServiceConfig, speed_limit_rad, supervision_limits
 
 DEG = math.pi / 180.0
@@ -349,6 +349,7 @@ class ControlLoop:
         self._rate_anchor_ns = self._rate_prev_ns = -(1 << 62)
         self._rate_anchor = self._rate_prev = 0.0
         self._bus_errors_logged = 0  # the bus's error count in the last bus_errors event
+        self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         # ValveCommand frames received: another sender commands the valve (a second master;
         # the service's bus never hands back its own frames: bus_config leaves
         # receive_own_messages off)
@@ -356,7 +357,6 @@ class ControlLoop:
         self.foreign_valve_commands = 0
         self._foreign_logged = 0  # the count in the last foreign_valve_command event
         self._foreign_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
-        self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
         self._silence_ns = {
             self._ids["FinAngleSensor"]: round(self.sup.limits.fin_timeout_s * 1e9),
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
@@ -406,10 +406,9 @@ class ControlLoop:
         self.command_rad = 0.0
         self.limit_rad = 0.0
         self.valve_a = 0.0
-        self.hpu_motor_running = -1  # HpuStatus.MotorRunning, -1 before the first frame
-        self.hpu_filter_clogged = -1  # HpuStatus.FilterClogged, likewise
-        self._hpu_motor_streak = 0  # frames in a row that disagree with the flag's value
-        self._hpu_filter_streak = 0
+        # HpuStatus.MotorRunning and FilterClogged (value −1 before the first frame)
+        self.hpu_motor = DebouncedFlag(HPU_FLAG_FRAMES)
+        self.hpu_filter = DebouncedFlag(HPU_FLAG_FRAMES)
         # counters
         self.ticks = 0
         self.overruns = 0
@@ -964,7 +963,7 @@ class ControlLoop:
         now = self.x.now_ns
         fresh = self.ccu_last_ns >= 0 and now - self.ccu_last_ns <= self._ccu_timeout_ns
         faulted = self._ccu_faulted(now)
-        motor_stopped = self.hpu_motor_running == 0 and not self.sup.hpu_stale
+        motor_stopped = self.hpu_motor.value == 0 and not self.sup.hpu_stale
         return Conditions(fresh, self.ship_speed_kn, self._zs_max_kn, faulted, motor_stopped)
 
     def _ccu_request(self, mode_req: int, reset: int) -> None:
@@ -1009,28 +1008,17 @@ class ControlLoop:
         active modes (:meth:`_conditions`) at the frame rate. A stopped motor (no flow) and a
         clogged filter are logged as warnings; their clearing is news, the first frame's
         healthy state is not."""
-        if motor == self.hpu_motor_running:
-            self._hpu_motor_streak = 0
-        else:
-            self._hpu_motor_streak += 1
-            if self.hpu_motor_running < 0 or self._hpu_motor_streak >= HPU_FLAG_FRAMES:
-                if motor == 0:
-                    self.log.put("hpu_motor_stopped", {"mode": self.modes.mode.name})
-                elif self.hpu_motor_running == 0:
-                    self.log.put("hpu_motor_started", {"mode": self.modes.mode.name})
-                self.hpu_motor_running = motor
-                self._hpu_motor_streak = 0
-        if clogged == self.hpu_filter_clogged:
-            self._hpu_filter_streak = 0
-        else:
-            self._hpu_filter_streak += 1
-            if self.hpu_filter_clogged < 0 or self._hpu_filter_streak >= HPU_FLAG_FRAMES:
-                if clogged:
-                    self.log.put("hpu_filter_clogged", {})
-                elif self.hpu_filter_clogged == 1:
-                    self.log.put("hpu_filter_clean", {})
-                self.hpu_filter_clogged = clogged
-                self._hpu_filter_streak = 0
+        motor_flag, filter_flag = self.hpu_motor, self.hpu_filter
+        if motor_flag.update(motor):
+            if motor == 0:
+                self.log.put("hpu_motor_stopped", {"mode": self.modes.mode.name})
+            elif motor_flag.previous == 0:
+                self.log.put("hpu_motor_started", {"mode": self.modes.mode.name})
+        if filter_flag.update(clogged):
+            if clogged:
+                self.log.put("hpu_filter_clogged", {})
+            elif filter_flag.previous == 1:
+                self.log.put("hpu_filter_clean", {})
 
     def _log_decision(self, event: str, d: Decision, target: str, was: Mode) -> None:
         self.log.put(
@@ -1215,8 +1203,8 @@ class ControlLoop:
             b.hpu_charge_pa = x.charge_pressure_pa
             b.hpu_oil_level = x.oil_level
             b.hpu_oil_temp_c = x.oil_temp_c
-            b.hpu_motor_running = self.hpu_motor_running
-            b.hpu_filter_clogged = self.hpu_filter_clogged
+            b.hpu_motor_running = self.hpu_motor.value
+            b.hpu_filter_clogged = self.hpu_filter.value
         finally:  # even again even if a telemetry read raised: readers must not starve
             b.seq += 1
 

@@ -137,6 +137,30 @@ class Inputs:
         self.bus_errors = 0
 
 
+class DebouncedFlag:
+    """A 0/1 status signal (e.g. HpuStatus.MotorRunning) whose change counts once the new
+    value has held ``frames`` samples in a row; the first sample counts at once. ``value``
+    is −1 before it, ``previous`` the value before the last change."""
+
+    __slots__ = ("_streak", "frames", "previous", "value")
+
+    def __init__(self, frames: int) -> None:
+        self.frames = frames
+        self.value = self.previous = -1
+        self._streak = 0  # samples in a row that disagree with ``value``
+
+    def update(self, sample: int) -> bool:
+        """Feed one sample; True when it changed ``value``."""
+        if sample == self.value:
+            self._streak = 0
+            return False
+        self._streak += 1
+        if self.value >= 0 and self._streak < self.frames:
+            return False
+        self.previous, self.value, self._streak = self.value, sample, 0
+        return True
+
+
 class FaultState:
     """One fault's record; mutated in place."""
 

@@ -387,3 +387,13 @@ def test_internal_error_trips_latches_and_only_a_reset_clears_it() -> None:
     assert r.sup.trip_cause() is None
     r.sup.reset()
     assert r.sup.bits() == 0 and r.sup.active() == []
+
+
+def test_a_debounced_flag_takes_its_first_sample_at_once_and_a_change_after_n_in_a_row() -> None:
+    from fincontroller.runtime.supervision import DebouncedFlag
+
+    f = DebouncedFlag(3)
+    assert f.value == -1 and f.update(1) and f.value == 1 and f.previous == -1
+    assert [f.update(s) for s in (0, 1, 0, 0, 1)] == [False] * 5 and f.value == 1  # chatter
+    assert [f.update(0) for _ in range(3)] == [False, False, True]
+    assert f.value == 0 and f.previous == 1

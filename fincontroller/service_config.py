@@ -415,7 +415,7 @@ def _check_loop_periods_not_set(cfg: ServiceConfig) -> None:
     for text in cfg.controller.overrides:
         key, value = parse_override(text)
         if key in imposed:
-            given.append((f"controller.overrides: {key}", key, value))
+            given.append((f"overrides: {key}", key, value))  # under "controller: " (the caller)
     for where, key, value in given:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         if not (ok and math.isclose(value, imposed[key], rel_tol=1e-9)):

@@ -28,13 +28,14 @@ class _Loader(yaml.SafeLoader):
     second ``modes:`` section at the end of a file replaced the whole first one)."""
 
     def construct_document(self, node: yaml.Node) -> Any:
-        _refuse_duplicate_keys(node)  # on the composed tree, before '<<' merges edit it
+        _refuse_duplicate_keys(node, self)  # on the composed tree, before '<<' merges edit it
         return super().construct_document(node)
 
 
-def _refuse_duplicate_keys(root: yaml.Node) -> None:
+def _refuse_duplicate_keys(root: yaml.Node, loader: yaml.SafeLoader) -> None:
     """A scalar key written twice in one mapping (merged ``<<`` keys aside, which explicit
-    ones override as YAML says) is a ``ConstructorError`` naming both lines."""
+    ones override as YAML says) is a ``ConstructorError`` naming both lines. A string key is
+    compared by its text, any other by its value (``1`` and ``0x1``, ``on`` and ``yes``)."""
     done: set[int] = set()
     todo = [root]
     while todo:
@@ -45,14 +46,21 @@ def _refuse_duplicate_keys(root: yaml.Node) -> None:
         if isinstance(node, yaml.SequenceNode):
             todo.extend(node.value)
         elif isinstance(node, yaml.MappingNode):
-            first: dict[tuple[str, str], int] = {}
+            first: dict[Any, int] = {}
             for key, value in node.value:
                 todo.append(value)
                 if key.tag == "tag:yaml.org,2002:merge" or not isinstance(key, yaml.ScalarNode):
                     continue
                 line = key.start_mark.line + 1
-                name = (key.tag, key.value)
-                if name in first:
+                if key.tag == "tag:yaml.org,2002:str":
+                    name: Any = ("str", key.value)
+                else:
+                    name = ("value", loader.construct_object(key))
+                try:
+                    seen = name in first
+                except TypeError:
+                    continue  # an unhashable key: the constructor reports it
+                if seen:
                     raise yaml.constructor.ConstructorError(
                         None,
                         None,

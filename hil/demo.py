@@ -147,7 +147,8 @@ def _demo(args: argparse.Namespace, controller: str) -> int:
         print(f"\n{name}: {off.scenario.description}")
         print(f"  {'':<20} {'HIL':>9} {'offline':>9} {'paper':>9}")
         for key, label, unit, nd in ROWS[kind if kind in ROWS else "step"]:
-            if hil.get(key) is None:  # e.g. a step that never settled within ±2 %
+            if kind in ROWS and hil.get(key) is None:  # e.g. a step that never settled
+                # (a kind without rows of its own, e.g. irregular, shows the step rows empty)
                 failed.append(f"{name}: no {label} from the HIL run")
             pv = paper_value(controller, name, key)
             print(f"  {label + ' [' + unit + ']':<20} {_fmt(hil.get(key), nd):>9} "

@@ -142,9 +142,10 @@ def check_fault(spec: FaultSpec, where: str) -> None:
         if lo == hi:
             raise ConfigError(f"{where}: {spec.name} takes no value")
         raise ConfigError(f"{where}: {spec.name} value {spec.value:g} is outside [{lo:g}, {hi:g}]")
-    if spec.name.endswith("_counter_jump") and not (spec.value == 0 or spec.value >= 2):
-        # a step of 1 is the counter's normal advance: no fault at all (accepted before)
-        raise ConfigError(f"{where}: {spec.name} step {spec.value:g} is no jump (2..15; 0: 5)")
+    if spec.name.endswith("_counter_jump") and not (spec.value == 0 or spec.value >= 3):
+        # 1 is the counter's normal advance, 2 a lost frame the receiver accepts
+        # (CounterMonitor max_delta 2): no fault at all (both accepted before)
+        raise ConfigError(f"{where}: {spec.name} step {spec.value:g} is no jump (3..15; 0: 5)")
 
 
 class ActiveFaults:

@@ -308,7 +308,7 @@ class PlantNode:
             self._flood_credit += f["flood"] * elapsed_s
             while self._flood_credit >= 1.0:
                 self._flood_credit -= 1.0
-                self.bus.send(
+                self._send(
                     can.Message(arbitration_id=0x555, data=b"\x00" * 8, is_extended_id=False)
                 )
         if "garbage" in f:
@@ -321,7 +321,7 @@ class PlantNode:
                     continue
                 dlc = int(rng.integers(0, 9))
                 data = rng.integers(0, 256, dlc, dtype=np.uint8).tobytes()
-                self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+                self._send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
 
     # -- loop
     def load_fault_file(self) -> None:

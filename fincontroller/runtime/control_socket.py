@@ -239,8 +239,8 @@ def _lock_socket_path(path: Path) -> int:
     socket and both ran. The lock closes the window (it is released with the process, so a
     crashed daemon leaves nothing that blocks the next start)."""
     lock_path = path.with_name(path.name + ".lock")
-    try:  # read-only is enough for flock, so a lock file another user made still serves
-        fd = os.open(lock_path, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:  # read-only is enough for flock; owner-only, so nobody else can take the lock
+        fd = os.open(lock_path, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o600)
     except OSError as exc:
         raise OSError(f"{lock_path}: cannot open the socket's lock file: {exc.strerror}") from None
     try:

@@ -409,6 +409,7 @@ class ControlLoop:
         # HpuStatus.MotorRunning and FilterClogged (value −1 before the first frame)
         self.hpu_motor = DebouncedFlag(HPU_FLAG_FRAMES)
         self.hpu_filter = DebouncedFlag(HPU_FLAG_FRAMES)
+        self._hpu_gap_ns = round(1.5 * codec.cycle_time_s("HpuStatus") * 1e9)  # a frame lost
         # counters
         self.ticks = 0
         self.overruns = 0
@@ -827,7 +828,9 @@ class ControlLoop:
         foreign_id = self._foreign_valve_id
         for msg in self.bus.drain(limit, self._rx):
             fid = msg.arbitration_id
-            if fid == foreign_id:  # not ours (our own frames do not come back): never obeyed
+            if fid == foreign_id and not (msg.is_remote_frame or msg.is_extended_id):
+                # not ours (our own frames do not come back): counted, never obeyed (a remote
+                # frame asking for one, or a 29-bit ID, is no command: decode ignores them)
                 self.foreign_valve_commands += 1
                 continue
             try:
@@ -878,6 +881,9 @@ class ControlLoop:
                 x.charge_pressure_pa = v[i_charge] * 1e6
                 x.oil_level = v[i_level] * 0.01
                 x.oil_temp_c = v[i_temp]
+                if x.hpu_last_ns >= 0 and now - x.hpu_last_ns > self._hpu_gap_ns:
+                    self.hpu_motor.restart()  # "in a row" does not span a silence
+                    self.hpu_filter.restart()
                 self._hpu_flags_seen(int(v[i_motor]), int(v[i_filter]))
                 x.hpu_last_ns = now
             elif fid == ccu_id:

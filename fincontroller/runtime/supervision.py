@@ -149,6 +149,10 @@ class DebouncedFlag:
         self.value = self.previous = -1
         self._streak = 0  # samples in a row that disagree with ``value``
 
+    def restart(self) -> None:
+        """Forget the samples that disagreed so far (e.g. after a gap in the samples)."""
+        self._streak = 0
+
     def update(self, sample: int) -> bool:
         """Feed one sample; True when it changed ``value``."""
         if sample == self.value:

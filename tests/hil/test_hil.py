@@ -228,7 +228,7 @@ def test_garbage_on_the_bus_is_counted_and_harmless(session):
     assert rate > 2000  # several kHz (5 kHz measured here with other work running)
     assert bad_for_daemon > 0
     assert bad_for_daemon <= counted <= bad_for_daemon + uncertain
-    assert foreign <= counted_foreign <= foreign + foreign_uncertain
+    assert foreign > 0 and foreign <= counted_foreign <= foreign + foreign_uncertain
 
 
 def test_flood_of_unrelated_frames_keeps_loop_timing(session):

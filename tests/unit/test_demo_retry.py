@@ -194,3 +194,33 @@ def test_the_demo_fails_when_the_controller_ends_in_fault_or_a_figure_is_missing
     err = capsys.readouterr().err
     assert "the controller ended in FAULT in step-0-40 (over_travel)" in err
     assert "step-0-40: no settling time ±2 % from the HIL run" in err
+
+
+class _HealthyRig(_TrippingRig):
+    def run_ccu(self, name: str, show_progress: bool = False) -> Path:
+        return Path("unused.npz")
+
+
+def test_a_kind_without_rows_of_its_own_is_not_failed_for_their_missing_figures(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`irregular` shows the step rows, which its metrics never fill: a healthy run must
+    not fail for them (it did, for a moment, when missing figures were first judged)."""
+    import argparse
+    import types
+
+    import hil.demo as demo
+
+    off = types.SimpleNamespace(
+        metrics={}, scenario=types.SimpleNamespace(kind="irregular", description="sea")
+    )
+    monkeypatch.setattr(demo, "HilRig", lambda *a, **k: _HealthyRig())
+    monkeypatch.setattr(demo, "load_plant_trace", lambda path: {})
+    monkeypatch.setattr(demo, "hil_metrics", lambda n, t, p: ({"plant_stall_max_ms": 1.0}, {}))
+    monkeypatch.setattr(demo, "simulate", lambda name, controller: off)
+    monkeypatch.setattr(demo, "_plot_hil", lambda *a: None)
+    args = argparse.Namespace(
+        out=str(tmp_path), scenarios=["irregular"], json=False, controller="mpc",
+        transport="serial",
+    )  # fmt: skip
+    assert demo._demo(args, "mpc") == 0

@@ -1969,6 +1969,16 @@ def test_a_chattering_hpu_flag_neither_floods_the_log_nor_flips_the_refusal(rig:
     rig.tick(10)  # the third
     rig.flush()
     assert [e for e, _ in rig.events if e.startswith("hpu_motor")] == ["hpu_motor_stopped"]
+    # "in a row" does not span a silence: two frames, 60 ms without HpuStatus, one frame
+    flag = rig.loop.hpu_motor
+    rig.script.motor_running = True
+    rig.until(lambda: flag._streak == 2, 30)
+    rig.script.send_hpu = False
+    rig.tick(60)
+    rig.script.send_hpu = True
+    rig.until(lambda: flag._streak == 1, 30)  # before: this frame was the third
+    assert flag.value == 0
+    rig.until(lambda: flag.value == 1, 40)
 
 
 def test_a_second_master_commanding_the_valve_is_counted_and_reported(rig: Rig) -> None:
@@ -1988,3 +1998,8 @@ def test_a_second_master_commanding_the_valve_is_counted_and_reported(rig: Rig) 
     events = [f for e, f in rig.events if e == "foreign_valve_command"]
     assert len(events) == 2 and events[0]["count"] == 1  # at 0 s and 1 s
     assert "foreign valve commands 1500" in finctl.format_status(s)
+    # a remote frame asking for a ValveCommand, or a 29-bit ID 0x20, is no command
+    rig.node.send(can.Message(arbitration_id=0x20, is_remote_frame=True, is_extended_id=False))
+    rig.node.send(can.Message(arbitration_id=0x20, data=b"\x01", is_extended_id=True))
+    rig.tick(3)
+    assert rig.status()["foreign_valve_commands"] == 1500

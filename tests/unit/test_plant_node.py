@@ -83,6 +83,7 @@ def test_a_counter_jump_of_one_is_refused() -> None:
     from fincontroller.settings import ConfigError
     from hil.faults import parse_fault
 
-    with pytest.raises(ConfigError, match="fin_counter_jump step 1 is no jump"):
-        parse_fault("fin_counter_jump=1")
-    assert parse_fault("fin_counter_jump=2").value == 2 and parse_fault("swash_counter_jump")
+    for step in (1, 2):  # the normal advance; one lost frame, which the receiver accepts
+        with pytest.raises(ConfigError, match=f"fin_counter_jump step {step} is no jump"):
+            parse_fault(f"fin_counter_jump={step}")
+    assert parse_fault("fin_counter_jump=3").value == 3 and parse_fault("swash_counter_jump")

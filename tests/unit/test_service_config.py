@@ -270,7 +270,7 @@ def test_a_duplicated_section_is_refused_not_silently_replaced(tmp_path: Path) -
             [],
             "ctl.yaml: fin_loop_period_s: 0.01 differs from the loop",
         ),
-        ("", ["base_tick_s=0.002"], "controller.overrides: base_tick_s: 0.002 differs"),
+        ("", ["base_tick_s=0.002"], "controller: overrides: base_tick_s: 0.002 differs"),
     ],
 )
 def test_a_controller_period_other_than_the_loops_is_refused(

@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cold",
         action="store_true",
-        help="before every fin step read 32 MB (not timed), evicting every cache level: the "
+        help="before every fin step read 64 MiB (not timed), more than every cache level: the "
         "step on cold caches, whatever else the host runs (a bound to plan with)",
     )
     p.add_argument(
@@ -121,6 +121,8 @@ def _fin_steps(rec: Recording, decimation: int) -> int:
 #: fin steps replayed untimed before the timed pass (the service warms its law up too:
 #: ControlLoop.warm_up), so that the first, cold call is not the reported max
 WARM_UP_STEPS = 50
+#: what ``--cold`` reads before each fin step: twice this VM's 32 MiB L3 (lscpu)
+EVICT_BYTES = 64 << 20
 
 
 def _timed_pass(
@@ -133,7 +135,7 @@ def _timed_pass(
     runs with warm caches; ``paced``, every base tick first sleeps to its deadline on the
     base-tick grid as the service's clock does, which is how the step runs in the service
     (idle between ticks) — the figures are then several times larger (docs/benchmarks.md);
-    ``cold``, every fin step follows a read of 32 MB, which evicts the step's code and data
+    ``cold``, every fin step follows a read of 64 MiB, which evicts the step's code and data
     from every cache level (the cost the paced step approaches when the host evicts them).
     """
     law = build_eso_mpc(cfg)
@@ -158,7 +160,7 @@ def _timed_pass(
     clock = RealClock()
     sleep_until = clock.sleep_until
     deadline = time.monotonic_ns() + tick_ns
-    evict = np.ones(4_000_000) if cold else None  # 32 MB
+    evict = np.ones(EVICT_BYTES // 8) if cold else None
     gc.collect()
     gc.freeze()  # as the service does after start-up (realtime.gc_freeze)
     for k in range(steps):

@@ -46,6 +46,8 @@ WARNING_EVENTS = frozenset(
         "hpu_motor_stopped",
         "hpu_filter_clogged",
         "foreign_valve_command",
+        "loop_crashed",  # was info: a dead loop thread (then loop_failed, exit 1)
+        "shutdown_failed",
     }
 )
 

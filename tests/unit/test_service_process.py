@@ -555,6 +555,7 @@ def test_required_realtime_settings_not_applied_refuse_the_start(tmp_path: Path)
     lines = json_lines(r.stdout)
     (crash,) = [ln for ln in lines if ln["event"] == "loop_crashed"]
     assert "realtime.required: not applied: cpu_affinity" in crash["error"]
+    assert crash["level"] == "warning"  # a dead loop thread is no news (it was info)
     assert not [ln for ln in lines if ln["event"] == "ready"]
     (final,) = [ln for ln in lines if ln["event"] == "final_status"]
     assert final["valve_ma"] == 0.0

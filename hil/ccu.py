@@ -191,22 +191,27 @@ def run_scenario(
     t_mono = np.empty(n)
     t0 = time.monotonic()
     parked = False
-    for k in range(n):
+    k = 0
+    while k < n:
         if stop():
             n = k
             break
-        target = t0 + k * period
-        delay = target - time.monotonic()
+        delay = t0 + k * period - time.monotonic()
+        first = k  # the samples this frame stands for
         if delay > 0:
             time.sleep(delay)
+        else:  # behind (this process stalled): only the newest due sample is sent; before,
+            # every missed one went out in a burst, up to a stall old, 0.02 ms apart
+            k = max(k, min(int((time.monotonic() - t0) / period), n - 1))
         if sc.name == "park" and not parked and grid[k] >= sc.steps[0].t_s:
             ccu.mode_request = "PARK"
             parked = True
         ccu.command_deg = math.degrees(profile[k])
-        t_mono[k] = time.monotonic()
+        t_mono[first : k + 1] = time.monotonic()  # the skipped ones were in force for 0 s
         ccu.cycle()
-        if progress is not None and k % 50 == 0:
+        if progress is not None and k // 50 != (first - 1) // 50:
             progress(grid[k], ccu)
+        k += 1
     return {"t_mono": t_mono[:n], "t_s": grid[:n], "command_rad": profile[:n]}
 
 

@@ -70,3 +70,39 @@ def test_a_ccu_whose_bus_is_down_says_so_when_the_controller_never_answers() -> 
             run_scenario(Ccu(bus), get_scenario("step-0-40"), ready_timeout_s=0.1)
     finally:
         bus.close()
+
+
+def test_after_a_stall_of_its_own_the_ccu_sends_the_newest_command_not_a_burst() -> None:
+    """Before: the playback loop sent every command whose deadline a 100 ms stall had
+    passed, ten in 0.02 ms, up to 90 ms old. Now only the newest; the skipped samples are
+    recorded as in force for no time (their time is the newest's send time)."""
+    import numpy as np
+
+    from hil.ccu import run_scenario
+    from hil.scenarios import get_scenario
+
+    class StallingCcu:
+        period_s = 0.01
+
+        def __init__(self) -> None:
+            self.mode_request, self.command_deg, self.speed_kn = "NO_REQUEST", 0.0, 0.0
+            self.sends: list[tuple[float, float]] = []
+
+        @property
+        def status_mode(self) -> str:
+            return "STANDBY" if self.mode_request == "NO_REQUEST" else self.mode_request
+
+        def cycle(self) -> None:
+            self.sends.append((time.monotonic(), self.command_deg))
+            if len(self.sends) == 60:
+                time.sleep(0.1)  # this process stalls for 100 ms
+
+    ccu = StallingCcu()
+    trace = run_scenario(ccu, get_scenario("step-0-40"), lead_in_s=0.0)
+    t = np.array([s[0] for s in ccu.sends])
+    gaps = np.diff(t[40:])  # the playback (after the mode request's cycles)
+    assert gaps.max() > 0.09  # the stall
+    # no burst after it (before: 9 frames within 0.02 ms); a late wake-up can put one frame
+    # close to the next deadline, so a few short gaps are allowed
+    assert np.count_nonzero(gaps < 0.001) <= 3
+    assert np.all(np.diff(trace["t_mono"]) >= 0) and len(trace["t_mono"]) == 260

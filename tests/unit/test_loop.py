@@ -1446,6 +1446,29 @@ def test_ccu_ignored_under_local_authority_and_ccu_reset() -> None:
     r.close()
 
 
+def test_a_ccu_holding_fault_reset_does_not_clear_a_fault_once_its_cause_goes() -> None:
+    """FaultReset acts on its rising edge only: a CCU that keeps sending 1 from while the
+    cause is present must not clear the latch by itself once the cause is gone (a mutation
+    review found no test telling edge from level here)."""
+    r = ccu_rig()
+    r.script.ccu_mode = int(Mode.PARK)
+    r.tick(20)
+    assert r.mode is Mode.PARK
+    r.script.fin_override_deg = 44.6
+    r.until(lambda: r.mode is Mode.FAULT, 5)
+    r.script.ccu_reset = 1  # while the cause is present: refused
+    r.tick(20)
+    r.script.fin_override_deg = None  # the cause goes; the CCU still holds 1
+    r.tick(50)
+    assert r.mode is Mode.FAULT
+    r.script.ccu_reset = 0
+    r.tick(20)
+    r.script.ccu_reset = 1  # a new rising edge
+    r.tick(20)
+    assert r.mode is Mode.STANDBY
+    r.close()
+
+
 def test_local_setpoint_tracking_and_refusals(rig: Rig) -> None:
     rig.to_standby()
     refused = rig.status()["refused_requests"]

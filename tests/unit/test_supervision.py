@@ -397,3 +397,36 @@ def test_a_debounced_flag_takes_its_first_sample_at_once_and_a_change_after_n_in
     assert [f.update(s) for s in (0, 1, 0, 0, 1)] == [False] * 5 and f.value == 1  # chatter
     assert [f.update(0) for _ in range(3)] == [False, False, True]
     assert f.value == 0 and f.previous == 1
+
+
+def test_the_e2e_window_trips_at_exactly_its_count_and_a_pending_run_stays_a_warning() -> None:
+    """Pinned at the boundary (a mutation review: the loop test's bound let a trip at the
+    6th bad frame pass): 4 bad among the last 20 do not trip, 5 do; and a tick with no
+    new frame after a bad one keeps the warning (it must not flicker to NONE)."""
+    r = Rig()
+    x = r.x
+    x.fin_e2e_window = 0b1000_1000_1000_1000  # 4 scattered bad frames, none in a row
+    assert r.tick() == [] and r.level("fin_sensor_e2e") is not Level.TRIP
+    x.fin_e2e_window = 0b1_1000_1000_1000_1000  # a fifth
+    assert r.tick() == ["fin_sensor_e2e"]
+    r2 = Rig()
+    r2.x.fin_e2e_bad_in_row = 1  # a bad frame last tick, none this tick
+    r2.tick()
+    assert r2.level("fin_sensor_e2e") is Level.WARNING
+
+
+def test_the_follow_up_timer_restarts_when_the_fin_is_back_in_its_band() -> None:
+    """2.5 s out of the band, one tick in it, 2.5 s out again: no trip (a mutation review:
+    a timer that kept running across the return tripped after 0.5 s of the second spell)."""
+    r = Rig()
+    r.x.servo_active = True
+    out: list[str] = []
+    r.x.command_rad = math.radians(10.0)
+    for _ in range(2500):
+        out += r.tick()
+    r.x.command_rad = math.radians(1.0)
+    out += r.tick()
+    r.x.command_rad = math.radians(10.0)
+    for _ in range(2500):
+        out += r.tick()
+    assert out == [] and r.level("follow_up") is Level.WARNING

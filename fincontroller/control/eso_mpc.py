@@ -234,8 +234,8 @@ class EsoMpcLaw:
             # Beyond the commandable travel only the mechanical stop can hold the fin: a
             # disturbance that balances the swashplate would hold it there, and the observer
             # unlearns it only as slowly as it learns a load (restarted on the 45° stop with
-            # 28.5° of swashplate, the fin stayed on the stop for 1.97 s, PID1 0.13 s). From
-            # d̂ = 0 it comes off in 0.16 s.
+            # 28.5° of swashplate, the fin stayed on the stop for seconds). From d̂ = 0 it
+            # comes off in 0.16 s (`python -m hil.restart`, on-stop).
             self.eso.d = 0.0
         # the reset state stands for the tick before the first fin step: that step predicts
         # its own sub-step only, as with the ESO at Ts

@@ -92,6 +92,7 @@ def test_mode_changes_and_refusals(live: LiveRig) -> None:
         ([1, 2], '"cmd"'),
         ({"cmd": "fly"}, "unknown command"),
         ({"cmd": "mode", "mode": "warp"}, "unknown mode"),
+        ({"cmd": "mode", "mode": 5}, "unknown mode"),  # a number: answered, not a dead link
         ({"cmd": "authority", "authority": "bridge"}, "local or remote"),
         ({"cmd": "setpoint", "deg": "ten"}, "number of degrees"),
         ({"cmd": "setpoint", "deg": True}, "number of degrees"),

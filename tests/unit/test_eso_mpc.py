@@ -463,3 +463,24 @@ def test_an_estimate_beyond_any_fin_angle_restarts_the_observer() -> None:
     law.eso.x1 = 1e6  # diverged, but finite: the non-finite check alone missed it
     law.observe(0.1, 0.0)
     assert law.telemetry.estimator_resets == 1 and law.eso.x1 == pytest.approx(0.1)
+
+
+def test_the_first_move_takes_the_compensation_off_and_resets_pin_their_states(cfg):
+    """Pins a mutation review found loose: w_0 = σ_0 − Φ·d̂ (eq. 27, 29: dropping −Φd̂, the
+    disturbance compensation, failed no unit test); the ESO's bumpless reset d̂ = a2·x2 −
+    b·u; the law's reset rate clipped to the planner's clamp; d̂ = 0 beyond the fin limit."""
+    law = build_eso_mpc(cfg)
+    mpc = law.mpc
+    sigma = np.linspace(0.01, 0.02, mpc.n)
+    assert mpc.first_move(sigma, 0.3) == pytest.approx(0.01 - mpc.phi * 0.3)
+    assert mpc.first_move(sigma, 0.0) == pytest.approx(0.01)
+    eso = law.eso
+    eso.reset(0.2, 0.1, 0.5)
+    assert eso.d == pytest.approx(eso.a2 * 0.5 - eso.b * 0.1) and eso.x3 == 0.0
+    law.reset(0.0, 0.0, 10.0)  # far beyond what the pump can drive
+    lim = law.td.rate_limit_at(0.0)
+    assert law.td.omega == pytest.approx(lim) and law.eso.x2 == pytest.approx(lim)
+    law.reset(math.radians(46.0), math.radians(20.0))  # on the stop, beyond fin_limit_deg
+    assert law.eso.d == 0.0
+    law.reset(math.radians(30.0), math.radians(20.0))  # inside: d̂ balances the swashplate
+    assert law.eso.d != 0.0

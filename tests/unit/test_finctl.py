@@ -167,3 +167,12 @@ def test_watch_into_a_pipe_closed_by_its_reader_ends_quietly(live: LiveRig) -> N
     p.stdout.close()  # the reader goes away
     _, err = p.communicate(timeout=30)
     assert p.returncode == finctl.EXIT_OUTPUT and err == ""
+
+
+def test_a_mode_written_with_a_dash_or_capitals_is_the_operator_mode() -> None:
+    """`finctl mode zero-speed` and `ZERO_SPEED` both mean zero_speed (a mutation review:
+    dropping the normalisation failed no test)."""
+    from fincontroller.finctl import build_parser
+
+    for text in ("zero-speed", "ZERO_SPEED", " Zero-Speed "):
+        assert build_parser().parse_args(["mode", text]).mode == "zero_speed"

@@ -84,3 +84,42 @@ def test_swashplate_lag_extension():
     x = np.linalg.solve(m.a[1:, 1:], -m.b[1:, 0])
     assert x[2] == pytest.approx(1.0)
     assert x[0] == pytest.approx(e.rate_gain)
+
+
+def test_eq17_with_viscous_friction_is_the_physical_system_in_other_coordinates():
+    """a2, a3 and K_fb with a viscous term, against the physical state space x = [α, α̇,
+    Δp] (J·α̈ = A_e·R·Δp − b·α̇, (V/2β)·Δṗ = K_q·u − A_e·R·α̇ − C·Δp) written out here: the
+    same eigenvalues and the same input-to-α̈ gain (every test used b = 0 before, so a
+    dropped viscous term survived; a mutation review)."""
+    import dataclasses
+
+    p = dataclasses.replace(P, viscous_n_m_s_rad=5.0e4)
+    e = eq17_coefficients(p)
+    kappa = 2 * p.bulk_modulus_pa / p.line_volume_m3
+    ar, j, c, bv = p.displacement_m3_rad, p.inertia_kg_m2, p.leakage_m3_s_pa, 5.0e4
+    a_phys = np.array([[0.0, 1.0, 0.0], [0.0, -bv / j, ar / j], [0.0, -kappa * ar, -kappa * c]])
+    b_phys = np.array([0.0, 0.0, kappa * p.flow_gain])
+    m = continuous_model(e)
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(m.a)),
+                       np.sort_complex(np.linalg.eigvals(a_phys)), rtol=1e-9)  # fmt: skip
+    # α̈ responds to u through A_e·R/J·Δp: the first Markov parameter of α̈ is K_fb
+    assert (a_phys @ b_phys)[1] == pytest.approx(e.b, rel=1e-12)
+    assert e.a3 == pytest.approx(c * kappa + bv / j) and e.a2 > ar**2 * kappa / j
+
+
+@pytest.mark.parametrize("method", ["euler", "zoh"])
+def test_the_disturbance_enters_the_discrete_model_as_the_input_scaled_by_1_over_kfb(method):
+    """d enters ẋ3 with gain 1, u with K_fb: discretised, D_d = B_d/K_fb (Euler: Ts·D), so
+    the compensation's Φ of eq. 29 is exactly 1/K_fb (a mutation review: D_d = D, i.e. a Φ
+    200 times too large, failed no test)."""
+    from fincontroller.control.mpc import CondensedMpc, MpcSpec
+
+    e = eq17_coefficients(P)
+    md = discretise(continuous_model(e), TS, method)
+    assert np.allclose(md.d, md.b / e.b, rtol=1e-12, atol=0.0)
+    if method == "euler":
+        assert np.array_equal(md.d, TS * continuous_model(e).d)
+    _, inc = fin_model(P, TS, method)
+    spec = MpcSpec(horizon=5, q_angle=1e4, q_rate=1e2, r=1e3, p=1e3,
+                   u_min=-0.5, u_max=0.5, du_min=-0.06, du_max=0.06)  # fmt: skip
+    assert CondensedMpc(inc, spec).phi == pytest.approx(1.0 / e.b, rel=1e-9)

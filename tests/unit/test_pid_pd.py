@@ -28,6 +28,15 @@ def test_pid_integral_is_clamped_and_unwinds_at_once():
     assert u == pytest.approx(0.04)
 
 
+def test_pid_integral_is_clamped_from_below_too():
+    """(A mutation review: dropping the lower clamp failed no test.)"""
+    c = pid(kp=0.0, ki=1.0, il=0.05)
+    c.reset(0.0, 0.0)
+    for _ in range(1000):
+        c.step(-1.0, 0.0, 0.0)
+    assert c.integral_rad_s == pytest.approx(-0.05)
+
+
 def test_pid_incomplete_derivative_decays_by_beta():
     c = pid(kp=0.0, ki=0.0, kd=0.1, beta=0.5)
     c.reset(0.0, 0.0)
@@ -119,6 +128,14 @@ def test_fin_servo_keeps_its_fin_steps_on_the_grid_across_missed_ticks() -> None
     # on the grid (0, 5, 10, 20, 25, 30); 15 fell into the gap 11…16: the law ran at 17
     assert steps == [0, 5, 10, 17, 20, 25, 30]
     assert missed == [0, 0, 0, 0, 0, 0, 1, 0]
+    # a gap that ends on a deadline: 31…34 missed, tick 35 is on the grid (no fin-step
+    # deadline was missed; a mutation review: counting this tick's own gave 1)
+    now[0] = 35
+    servo.tick(0.1, 0.0, 0.0, True, 5)
+    assert servo.fin_steps_missed == 0 and steps[-1] == 35
+    now[0] = 45  # 36…44 missed, 40 among them: one
+    servo.tick(0.1, 0.0, 0.0, True, 10)
+    assert servo.fin_steps_missed == 1 and steps[-1] == 45
 
 
 def test_pd_output_clipped_to_rated_current():

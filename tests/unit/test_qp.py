@@ -52,3 +52,22 @@ def test_unknown_backend():
     h = np.eye(2)
     with pytest.raises(ValueError):
         make_backend("osqp", h, h, np.zeros(2), -np.ones(4), np.ones(4), QpSettings())
+
+
+def test_proxqp_builds_a_fresh_qp_after_a_non_finite_result() -> None:
+    """A non-finite answer would warm-start, and corrupt, every later solve: the next solve
+    builds the QP afresh (counted) and matches the reference (a mutation review: no unit
+    test drove the backend to a non-finite result)."""
+    law = build_eso_mpc(load_controller_config(overrides=["mpc.solver.backend=proxqp"]))
+    mpc = law.mpc
+    n = mpc.n
+    be = make_backend("proxqp", mpc.H, mpc.T, np.zeros(n), *mpc.bounds(), QpSettings())
+    lo, hi = (a.copy() for a in mpc.bounds())
+    g = np.full(n, math.nan)
+    be.solve(g, lo, hi)
+    assert not np.isfinite(be.x).all() and be.rebuilds == 0
+    g = np.linspace(-1.0, 1.0, n) * float(np.abs(mpc.H).max())
+    assert be.solve(g, lo, hi) and be.rebuilds == 1
+    ref = QuadprogReference(mpc.H, np.vstack([np.eye(n), mpc.T]))
+    assert ref.solve(g, lo, hi)
+    assert np.max(np.abs(be.x - ref.x)) < 1e-6

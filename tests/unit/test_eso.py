@@ -151,3 +151,25 @@ def test_predict_correct_order_converges_too(disc):
     err_d, err_x2 = simulate_plant(eso, lambda t: d0, u_profile, 6.0, split=True)
     assert np.max(np.abs(err_d[-200:])) < 0.01 * abs(d0)
     assert np.max(np.abs(err_x2[-200:])) < 1e-3
+
+
+@pytest.mark.parametrize("error", [1e-9, 0.3])  # inside and outside fal's linear zone
+def test_one_correction_applies_eq30s_theta_scaled_gains(error: float) -> None:
+    """One ``correct()`` on an angle error e: E = θ³e, and the states move by
+    Ts·k_i·fal(E, α_i, λ)·θ^(i−3) (x̂1 /θ², x̂2 /θ, x̂3 ×1, d̂ ×θ): the θ reading of
+    eq. 30 pinned per state (a mutation review: x̂3's gain divided by θ failed no test;
+    the convergence tests alone did not tell)."""
+    from fincontroller.control.eso_mpc import build_eso_mpc
+    from fincontroller.controller_config import load_controller_config
+
+    mc = load_controller_config().mpc
+    eso = build_eso_mpc(load_controller_config()).eso
+    eso.reset(0.0)
+    th, lam, ts = eso.theta, eso.lam, eso.ts
+    big_e = th**3 * error
+    alphas = fal_exponents(mc.eso.gamma)
+    k = mc.eso.k
+    eso.correct(error)
+    moved = (eso.x1, eso.x2, eso.x3, eso.d)
+    for i, (dx, ki, ai) in enumerate(zip(moved, k, alphas, strict=True)):
+        assert dx == pytest.approx(ts * ki * fal(big_e, ai, lam) * th ** (i - 2), rel=1e-12)

@@ -320,3 +320,17 @@ def test_the_planner_refuses_a_non_finite_rate_limit():
     for bad in (math.nan, math.inf, 0.0):
         with pytest.raises(ValueError, match="finite and positive"):
             TrackingDifferentiator(14.0, 0.005, bad)
+
+
+def test_the_rate_clamp_stays_finite_beyond_the_cos_floor() -> None:
+    """1/cos α grows without bound towards 90°: past the floor (the planner's angle cap,
+    45° by default) the clamp stays at its value there (a mutation review: removing the
+    floor failed no test)."""
+    import math
+
+    from fincontroller.control.td import TrackingDifferentiator
+
+    td = TrackingDifferentiator(100.0, 0.005, 1.0)
+    at45 = td.rate_limit_at(math.radians(45.0))
+    assert at45 == pytest.approx(1.0 / math.cos(math.radians(45.0)))
+    assert td.rate_limit_at(math.radians(70.0)) == at45 == td.rate_limit_at(math.radians(-89.0))

@@ -231,3 +231,33 @@ def test_a_swashplate_stage_too_stiff_for_the_step_is_refused(
     with pytest.raises(ConfigError, match=needle):
         load_plant_params(overrides)
     load_plant_params(["swashplate.valve_pressure_coefficient=1e-10"])  # still fine
+
+
+# --- pins from a mutation review of hil/ (each kills a mutant the suite let through) ---
+
+
+def test_the_check_valves_refill_both_lines_from_below_the_charge_pressure() -> None:
+    p = load_plant_params()
+    pl = FinEhssPlant(p, speed_kn=0)
+    pl.reset(0.0, 0.0)
+    pl.state.p_a_pa = pl.state.p_b_pa = 0.2e6
+    pl.advance(0.0, 0.01)
+    assert pl.state.p_a_pa > 1.0e6 and pl.state.p_b_pa > 1.0e6
+
+
+def test_advance_refuses_a_step_that_is_no_whole_number_of_integration_steps() -> None:
+    pl = FinEhssPlant(load_plant_params())
+    pl.reset()
+    with pytest.raises(ValueError):
+        pl.advance(0.0, 0.00105)
+
+
+def test_the_stribeck_curve_at_twice_its_rate() -> None:
+    """μ(ω) = μc + (μs − μc)·exp(−(ω/ω_s)²): at 2·ω_s the excess is exp(−4) of it."""
+    from hil.load import FinLoad
+
+    p = load_plant_params()
+    f = p.friction
+    ws = f.stribeck_rate_rad_s
+    mu = FinLoad(p, 9.26).friction_coefficient(2 * ws)
+    assert mu == pytest.approx(f.mu_coulomb + (f.mu_static - f.mu_coulomb) * math.exp(-4))

@@ -66,9 +66,3 @@ def iae(t: np.ndarray, reference: np.ndarray, y: np.ndarray) -> float:
     """Integral of |reference − y| dt (trapezoidal)."""
     e = np.abs(reference - y)
     return float(np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(t)))
-
-
-def contact_time(t: np.ndarray, y: np.ndarray, limit: float) -> float:
-    """Total time with |y| beyond ``limit`` (sampled)."""
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    return float(np.count_nonzero(np.abs(y) > limit) * dt)

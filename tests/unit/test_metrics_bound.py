@@ -56,12 +56,10 @@ def test_sine_fit_amplitude_and_lag():
     assert metrics.phase_lag_deg(T, ref, y, period) == pytest.approx(3.0, abs=1e-6)
 
 
-def test_iae_and_steady_state_error_and_contact():
+def test_iae_and_steady_state_error():
     y = np.full_like(T, 1.0)
     assert metrics.iae(T, np.zeros_like(T), y) == pytest.approx(T[-1])
     assert metrics.steady_state_error(T, y, 1.5, 0.2) == pytest.approx(0.5)
-    z = np.where((T > 1) & (T < 1.5), 45.5, 0.0)
-    assert metrics.contact_time(T, z, 45.0) == pytest.approx(0.5, abs=2e-3)
 
 
 def test_bound_by_hand_for_the_paper_steps():

@@ -165,15 +165,33 @@ class _TrippingRig(_StoppingRig):
         return Path("unused.npz")
 
 
+def _demo_of_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, name: str, rig: object, off: object,
+    hil: dict,
+) -> int:  # fmt: skip
+    """``fin-hil demo`` of one scenario on ``rig``, the offline run ``off`` and HIL figures
+    ``hil`` given: its exit code."""
+    import argparse
+
+    import hil.demo as demo
+
+    monkeypatch.setattr(demo, "HilRig", lambda *a, **k: rig)
+    monkeypatch.setattr(demo, "load_plant_trace", lambda path: {})
+    monkeypatch.setattr(demo, "hil_metrics", lambda n, t, p: (hil, {}))
+    monkeypatch.setattr(demo, "simulate", lambda n, controller: off)
+    monkeypatch.setattr(demo, "_plot_hil", lambda *a: None)
+    args = argparse.Namespace(
+        out=str(tmp_path), scenarios=[name], json=False, controller="mpc", transport="serial"
+    )
+    return demo._demo(args, "mpc")
+
+
 def test_the_demo_fails_when_the_controller_ends_in_fault_or_a_figure_is_missing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Before: only the processes' exit codes counted; a demo whose every run ended in FAULT
     with 12 % overshoot and no settling printed its table and returned 0."""
-    import argparse
     import types
-
-    import hil.demo as demo
 
     off = types.SimpleNamespace(
         metrics={"settling_time_s": 0.665, "overshoot_pct": 0.19, "peak_deg": 40.1},
@@ -181,16 +199,7 @@ def test_the_demo_fails_when_the_controller_ends_in_fault_or_a_figure_is_missing
     )
     hil = {"settling_time_s": None, "overshoot_pct": 12.0, "peak_deg": 44.8,
            "plant_stall_max_ms": 3.0}  # fmt: skip
-    monkeypatch.setattr(demo, "HilRig", lambda *a, **k: _TrippingRig())
-    monkeypatch.setattr(demo, "load_plant_trace", lambda path: {})
-    monkeypatch.setattr(demo, "hil_metrics", lambda name, trace, plant: (hil, {}))
-    monkeypatch.setattr(demo, "simulate", lambda name, controller: off)
-    monkeypatch.setattr(demo, "_plot_hil", lambda *a: None)
-    args = argparse.Namespace(
-        out=str(tmp_path), scenarios=["step-0-40"], json=False, controller="mpc",
-        transport="serial",
-    )  # fmt: skip
-    assert demo._demo(args, "mpc") == 1
+    assert _demo_of_one(monkeypatch, tmp_path, "step-0-40", _TrippingRig(), off, hil) == 1
     err = capsys.readouterr().err
     assert "the controller ended in FAULT in step-0-40 (over_travel)" in err
     assert "step-0-40: no settling time ±2 % from the HIL run" in err
@@ -206,21 +215,10 @@ def test_a_kind_without_rows_of_its_own_is_not_failed_for_their_missing_figures(
 ) -> None:
     """`irregular` shows the step rows, which its metrics never fill: a healthy run must
     not fail for them (it did, for a moment, when missing figures were first judged)."""
-    import argparse
     import types
-
-    import hil.demo as demo
 
     off = types.SimpleNamespace(
         metrics={}, scenario=types.SimpleNamespace(kind="irregular", description="sea")
     )
-    monkeypatch.setattr(demo, "HilRig", lambda *a, **k: _HealthyRig())
-    monkeypatch.setattr(demo, "load_plant_trace", lambda path: {})
-    monkeypatch.setattr(demo, "hil_metrics", lambda n, t, p: ({"plant_stall_max_ms": 1.0}, {}))
-    monkeypatch.setattr(demo, "simulate", lambda name, controller: off)
-    monkeypatch.setattr(demo, "_plot_hil", lambda *a: None)
-    args = argparse.Namespace(
-        out=str(tmp_path), scenarios=["irregular"], json=False, controller="mpc",
-        transport="serial",
-    )  # fmt: skip
-    assert demo._demo(args, "mpc") == 0
+    hil = {"plant_stall_max_ms": 1.0}
+    assert _demo_of_one(monkeypatch, tmp_path, "irregular", _HealthyRig(), off, hil) == 0

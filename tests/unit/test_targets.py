@@ -79,3 +79,21 @@ def test_bad_input_on_the_command_line_exits_2_without_a_traceback():
     assert r.returncode == 2
     assert "--scenarios: unknown name 'foo'" in r.stderr
     assert "Traceback" not in r.stderr and r.stdout == ""
+
+
+def test_each_variant_sets_the_parameter_its_name_says() -> None:
+    """The matrix's plant variants, loaded, against their names (a mutation review: a
+    variant that fell back towards nominal was caught only by chance)."""
+    from hil.params import load_plant_params
+
+    nominal = load_plant_params()
+    loaded = {v: load_plant_params(overrides) for v, overrides in targets.VARIANTS.items()}
+    assert loaded["bulk-0.5GPa"].fluid.bulk_modulus_pa == 5e8
+    assert loaded["bulk-1.0GPa"].fluid.bulk_modulus_pa == 1e9
+    assert loaded["inertia-800"].fin.inertia_kg_m2 == 800
+    assert loaded["inertia-1200"].fin.inertia_kg_m2 == 1200
+    for v, k in (("leakage-x0.5", 0.5), ("leakage-x2", 2.0)):
+        for attr in ("leakage_internal", "leakage_external"):
+            got, nom = getattr(loaded[v].pump, attr), getattr(nominal.pump, attr)
+            assert got == pytest.approx(k * nom), (v, attr)
+    assert loaded["nominal"] == nominal

@@ -419,7 +419,9 @@ class ManagedBus:
         if not self.proven and self._proven_by_receive:
             self.proven = True
             self._backoff_s = self.cfg.reconnect_initial_s
-        if self.ids is not None and msg.arbitration_id not in self.ids:
+        if self.ids is not None and (msg.is_extended_id or msg.arbitration_id not in self.ids):
+            # the IDs are 11-bit: a 29-bit frame with the same number is another frame (as
+            # the kernel's filters with socketcan; before, it passed here, uncounted)
             self.frames_filtered += 1
             return None, True
         self.frames_received += 1

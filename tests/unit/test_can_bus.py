@@ -117,6 +117,11 @@ def test_virtual_filters_from_receive_names() -> None:
         got = rx.drain(8)
         assert [codec.decode(m)[0] for m in got] == ["FinAngleSensor"]
         assert rx.frames_filtered == 4
+        # a 29-bit frame numbered like an input is another frame: filtered, as by the
+        # kernel's filters with socketcan (before, it passed uncounted)
+        fin_id = codec.frame_id("FinAngleSensor")
+        tx.send(can.Message(arbitration_id=fin_id, data=b"\0" * 4, is_extended_id=True))
+        assert rx.drain(8) == [] and rx.frames_filtered == 5
 
 
 def test_recv_nowait_skips_filtered_frames_and_drain_is_bounded() -> None:

@@ -461,3 +461,17 @@ def test_arbitrary_frames_only_raise_codec_errors(frame_id: int, data: bytes) ->
     except (E2EError, UnknownFrame):
         return
     assert CODEC.frame_id(name) == frame_id and COUNTER_SIGNAL in values
+
+
+def test_the_loops_decoder_ignores_a_remote_frame_and_a_full_counter_reset_resyncs() -> None:
+    """Pins from a mutation review: ``decode_into`` (the loop's allocation-free decode) must
+    ignore a remote frame on an input ID like ``decode`` does; ``CounterMonitor.reset()``
+    with no name re-synchronises every frame (a jump before it is forgotten)."""
+    fid = CODEC.frame_id("FinAngleSensor")
+    dec = CODEC.decoder(["FinAngleSensor"])
+    rtr = can.Message(arbitration_id=fid, is_remote_frame=True, dlc=4, is_extended_id=False)
+    assert dec.decode_into(rtr) is None
+    m = CounterMonitor()
+    assert m.check("a", 0) and not m.check("a", 5)  # a jump: the next frame only confirms it
+    m.reset()
+    assert m.check("a", 7) and m.check("a", 8)

@@ -126,6 +126,7 @@ def test_a_filtered_port_gets_remote_frames_for_its_ids_and_the_counters_are_tol
                                     is_extended_id=False))  # fmt: skip
                 tx.send(can.Message(arbitration_id=0x10, is_extended_id=True, data=b"x"))
                 tx.send(can.Message(arbitration_id=0x11, is_extended_id=False, data=b"y"))
+                tx.send(can.Message(arbitration_id=0x12, is_extended_id=False, data=b"w"))
                 tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=b"z"))
                 got: list[can.Message] = []
                 deadline = time.monotonic() + 2.0
@@ -138,7 +139,8 @@ def test_a_filtered_port_gets_remote_frames_for_its_ids_and_the_counters_are_tol
             rx.shutdown()
         line = hub.counters_line()
     assert [(m.is_remote_frame, bytes(m.data)) for m in got] == [(True, b""), (False, b"z")]
-    assert "forwarded 4 frames" in line and "port1: in 0, lost 0, filtered 2" in line
+    # three filtered, one kept besides the remote frame (the count is of the rejected ones)
+    assert "forwarded 5 frames" in line and "port1: in 0, lost 0, filtered 3" in line
 
 
 def test_the_hub_process_exits_0_on_sigterm_and_sigint(tmp_path: Path) -> None:
@@ -211,3 +213,17 @@ def test_a_hub_that_fails_half_way_removes_the_links_it_made(tmp_path: Path, mon
     with pytest.raises(OSError):
         SerialCanHub(4, tmp_path)
     assert os.listdir(tmp_path) == []
+
+
+def test_split_frames_resyncs_past_garbage_and_refuses_an_impossible_length() -> None:
+    """Direct pins of the framing (a mutation review found none): a stray byte before a
+    frame is skipped and counted; a header claiming more than 8 data bytes is no frame."""
+
+    def fr(i: int, d: bytes = b"") -> bytes:
+        head = bytes([START]) + bytes(4) + bytes([len(d)]) + i.to_bytes(4, "little")
+        return head + d + bytes([END])
+
+    good = fr(0x10, b"ab")
+    assert split_frames(bytearray(b"\xaa" + good)) == ([good], 1)
+    bad = bytes([START]) + bytes(4) + bytes([9]) + bytes(13) + bytes([END])
+    assert split_frames(bytearray(bad))[0] == []

@@ -138,3 +138,22 @@ def test_log_queue_bounds_counts_drops_and_stamps() -> None:
     q.put("d", {})
     q.stop()
     assert got == ["d"]
+
+
+def test_a_zero_watchdog_timeout_is_no_watchdog_and_every_missing_setting_is_named() -> None:
+    """Pins from a mutation review: WATCHDOG_USEC=0 asks for nothing; ``check_required``
+    names each setting that was not applied, and raises only with ``required``."""
+    import pytest
+
+    from fincontroller.runtime.rt import RealtimeNotAppliedError, RtResult, check_required
+    from fincontroller.runtime.sdnotify import watchdog_usec
+
+    assert watchdog_usec({"WATCHDOG_USEC": "0"}) is None
+    results = [
+        RtResult("cpu_affinity", [9], False, "EINVAL"),
+        RtResult("sched_fifo_priority", 80, True),
+        RtResult("mlockall", True, False, "EPERM"),
+    ]
+    with pytest.raises(RealtimeNotAppliedError, match=r"cpu_affinity=\[9\] \(EINVAL\); mlockall"):
+        check_required(RealtimeSection(required=True), results)
+    check_required(RealtimeSection(required=False), results)  # a warning only then

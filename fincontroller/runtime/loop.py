@@ -230,6 +230,25 @@ class StatusBoard:
         raise RuntimeError("status board: no consistent read")
 
 
+class CountReport:
+    """When to log a rising counter: at most once per ``period_ns``, with what rose since
+    the last report (``logged``). Allocation-free: two ints."""
+
+    __slots__ = ("logged", "next_ns", "period_ns")
+
+    def __init__(self, period_ns: int = 1_000_000_000) -> None:
+        self.period_ns = period_ns
+        self.logged = 0  # the count at the last report
+        self.next_ns = 0  # ... and when the next may be made
+
+    def due(self, now: int, count: int) -> bool:
+        return count != self.logged and now >= self.next_ns
+
+    def reported(self, now: int, count: int) -> None:
+        self.logged = count
+        self.next_ns = now + self.period_ns
+
+
 class Ring:
     """Fixed-size ring of int64 samples (ns); the loop writes, readers copy."""
 
@@ -348,15 +367,13 @@ class ControlLoop:
         # plausible fin samples ≥ RATE_WINDOW_NS apart (time, angle): the rate at a start
         self._rate_anchor_ns = self._rate_prev_ns = -(1 << 62)
         self._rate_anchor = self._rate_prev = 0.0
-        self._bus_errors_logged = 0  # the bus's error count in the last bus_errors event
-        self._bus_errors_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
+        self._bus_errors_report = CountReport()  # bus_errors events, ≤ 1/s
         # ValveCommand frames received: another sender commands the valve (a second master;
         # the service's bus never hands back its own frames: bus_config leaves
         # receive_own_messages off)
         self._foreign_valve_id = codec.frame_id("ValveCommand")
         self.foreign_valve_commands = 0
-        self._foreign_logged = 0  # the count in the last foreign_valve_command event
-        self._foreign_log_due_ns = 0  # ... and when the next may be logged (≤ 1/s)
+        self._foreign_report = CountReport()  # foreign_valve_command events, ≤ 1/s
         self._silence_ns = {
             self._ids["FinAngleSensor"]: round(self.sup.limits.fin_timeout_s * 1e9),
             self._ids["SwashAngleSensor"]: round(self.sup.limits.swash_timeout_s * 1e9),
@@ -718,9 +735,10 @@ class ControlLoop:
         x.in_init = mode is Mode.INIT
         tripped = self.sup.update(x)
         self._judged_ns = now
+        report = self._bus_errors_report
         if not x.bus_healthy:  # down: the bus fault tells; errors then are no news later
-            self._bus_errors_logged = bus_errors
-        elif bus_errors != self._bus_errors_logged and now >= self._bus_errors_log_due_ns:
+            report.logged = bus_errors
+        elif report.due(now, bus_errors):
             self._log_bus_errors(now, bus_errors)
         x.fin_new = False
         x.fin_samples = 0
@@ -899,13 +917,10 @@ class ControlLoop:
                 self.ccu_hb_last_ns = now
         if pending_mode >= 0:
             self._ccu_request(pending_mode, pending_reset)
-        if self.foreign_valve_commands != self._foreign_logged and now >= self._foreign_log_due_ns:
-            self.log.put(
-                "foreign_valve_command",
-                {"count": self.foreign_valve_commands, "mode": self.modes.mode.name},
-            )
-            self._foreign_logged = self.foreign_valve_commands
-            self._foreign_log_due_ns = now + 1_000_000_000
+        count = self.foreign_valve_commands
+        if self._foreign_report.due(now, count):
+            self.log.put("foreign_valve_command", {"count": count, "mode": self.modes.mode.name})
+            self._foreign_report.reported(now, count)
 
     def _ccu_heartbeat_fresh(self, now: int) -> bool:
         """A CCU heartbeat arrived within its timeout."""
@@ -932,15 +947,14 @@ class ControlLoop:
         self.log.put(
             "bus_errors",
             {
-                "new": errors - self._bus_errors_logged,
+                "new": errors - self._bus_errors_report.logged,
                 "send_failures": getattr(bus, "send_failures", 0),
                 "recv_errors": getattr(bus, "recv_errors", 0),
                 "error_frames": getattr(bus, "error_frames", 0),
                 "last_error": getattr(bus, "last_error", None),
             },
         )
-        self._bus_errors_logged = errors
-        self._bus_errors_log_due_ns = now + 1_000_000_000
+        self._bus_errors_report.reported(now, errors)
 
     def _bad_frame(self, name: str) -> None:
         self.e2e_total += 1

@@ -58,13 +58,9 @@ class SwashplatePD:
         if not math.isfinite(e):
             self.output_a = 0.0
             return 0.0
-        if ticks == 1:
-            de_dt = (e - self._e_prev) / g.ts_s
-            self._d = g.beta * self._d + g.kd_a_s_per_rad * (1.0 - g.beta) * de_dt
-        else:
-            decay = g.beta**ticks
-            slope = (e - self._e_prev) / (ticks * g.ts_s)
-            self._d = decay * self._d + g.kd_a_s_per_rad * (1.0 - decay) * slope
+        decay = g.beta**ticks  # β_cs for one tick, as eq. 39 (the same numbers exactly)
+        slope = (e - self._e_prev) / (ticks * g.ts_s)
+        self._d = decay * self._d + g.kd_a_s_per_rad * (1.0 - decay) * slope
         self._e_prev = e
         u = g.kp_a_per_rad * e + self._d
         lim = g.current_limit_a

@@ -329,38 +329,13 @@ class EsoMpcLaw:
             self._estimator_resets += 1
             self.telemetry.estimator_resets = self._estimator_resets
 
-    def step(
-        self,
-        command_rad: float,
-        fin_angle_rad: float,
-        swash_angle_rad: float,
-        fin_fresh: bool = True,
-    ) -> float:
-        """One fin-loop step (see the module docstring). ``fin_fresh`` False: the fin sample is
-        the held value of an earlier tick (no new frame), so the ESO's last sub-step is
-        predicted, not corrected on it; the MPC still runs on the estimate."""
-        mpc = self.mpc
-        spec = mpc.spec
-        tel = self.telemetry
-        sv = self.solver
-        if not (
-            math.isfinite(command_rad)
-            and abs(fin_angle_rad) <= FIN_SAMPLE_BOUND_RAD  # False for NaN
-            and math.isfinite(swash_angle_rad)
-        ):
-            # Nothing trustworthy to act on (a non-finite input, or a fin sample that is no
-            # fin angle): hold the set-point, count it as a failure (and a rejected input).
-            # The observer's clock still runs: the period's sub-steps are predicted only.
-            self._predict_unobserved(self.observer_substeps - self._observed)
-            sv.fallbacks += 1
-            sv.failures_in_row += 1
-            tel.qp_fallbacks = sv.fallbacks
-            tel.qp_failures_in_row = sv.failures_in_row
-            tel.rejected_inputs += 1
-            return self._u_prev
+    def _plan(self, command_rad: float) -> bool:
+        """Step 1 of :meth:`step`: the planner's preview from its state (eq. 26) for the
+        command clipped to the fin limit (held back or crept by the final approach, or
+        extrapolated at its own rate), then the planner advanced one step (eq. 22). Returns
+        whether the preview is the last one shifted by a step (the held command)."""
         lim = self.fin_limit_rad
         cmd = lim if command_rad > lim else (-lim if command_rad < -lim else command_rad)
-        # 1. planner preview and advance (eq. 22, 26)
         alpha, omega, acc = self._alpha, self._omega, self._acc
         am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
         stop = math.nan
@@ -399,6 +374,58 @@ class EsoMpcLaw:
         self._preview_cmd = cmd if rate == 0.0 else math.nan
         self.td.alpha = am[1]
         self.td.omega = wm[1]
+        return shifted
+
+    def skip(self, command_rad: float) -> None:
+        """A fin-step deadline the harness missed (a stall; :meth:`FinServo.tick` calls this
+        for each but the step it runs late): the plan and the observer are kept on time
+        without a measurement. The planner advances one step towards ``command_rad`` (eq. 22)
+        and the period's remaining ESO sub-steps are predicted with the last input (eq. 30
+        without its correction); the set-point is held (the swashplate PD kept following it)
+        and nothing is solved. The next step's increments (eq. 20) and d̂ then span one period.
+        Before, a stall of n periods left the plan n − 1 steps and the observer up to n − 1
+        periods behind real time."""
+        if math.isfinite(command_rad):
+            self._plan(command_rad)
+            self._xr_valid = False  # the stacked reference was not advanced with the preview
+        self._predict_unobserved(self.observer_substeps - self._observed)
+        eso = self.eso
+        self._xp1, self._xp2, self._xp3 = eso.x1, eso.x2, eso.x3
+        self._d_prev = eso.d
+        self._sp = self._u_app_prev * self._inv_c_prev
+
+    def step(
+        self,
+        command_rad: float,
+        fin_angle_rad: float,
+        swash_angle_rad: float,
+        fin_fresh: bool = True,
+    ) -> float:
+        """One fin-loop step (see the module docstring). ``fin_fresh`` False: the fin sample is
+        the held value of an earlier tick (no new frame), so the ESO's last sub-step is
+        predicted, not corrected on it; the MPC still runs on the estimate."""
+        mpc = self.mpc
+        spec = mpc.spec
+        tel = self.telemetry
+        sv = self.solver
+        if not (
+            math.isfinite(command_rad)
+            and abs(fin_angle_rad) <= FIN_SAMPLE_BOUND_RAD  # False for NaN
+            and math.isfinite(swash_angle_rad)
+        ):
+            # Nothing trustworthy to act on (a non-finite input, or a fin sample that is no
+            # fin angle): hold the set-point, count it as a failure (and a rejected input).
+            # The observer's clock still runs: the period's sub-steps are predicted only.
+            self._predict_unobserved(self.observer_substeps - self._observed)
+            sv.fallbacks += 1
+            sv.failures_in_row += 1
+            tel.qp_fallbacks = sv.fallbacks
+            tel.qp_failures_in_row = sv.failures_in_row
+            tel.rejected_inputs += 1
+            return self._u_prev
+        # 1. planner preview and advance (eq. 22, 26)
+        shifted = self._plan(command_rad)
+        am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
         # 2. ESO with the applied, saturated swashplate angle (eq. 30); sub-steps the
         # harness did not observe since the last fin step are predicted without correction
         eso = self.eso

@@ -97,7 +97,9 @@ class FinServo:
         ``fin_steps_missed`` and the fin law runs on this tick instead (late, at once, not
         up to ``decimation`` − 1 ticks later); the PD takes the gap as its time step.
         Before, the phase counted executed ticks only, so a gap shifted every later fin step
-        and a fin step due in the gap waited for the shifted grid, uncounted."""
+        and a fin step due in the gap waited for the shifted grid, uncounted. The law's
+        :meth:`~fincontroller.control.base.FinAngleLaw.skip` is called for each missed
+        deadline but the one it runs for, so that its planner and observer stay on time."""
         dec = self.decimation
         phase = self._count  # this tick's place on the grid (0: a fin-step deadline)
         missed = 0
@@ -106,6 +108,12 @@ class FinServo:
             missed = (phase + ticks - 2) // dec - (phase - 1) // dec
             phase = (phase + ticks - 1) % dec
         self.fin_steps_missed = missed
+        if missed:
+            # keep the law on time: each missed deadline but the one run late now (all of
+            # them when this tick is itself a deadline) is skipped, with no measurement
+            skip = self.law.skip
+            for _ in range(missed if phase == 0 else missed - 1):
+                skip(command_rad)
         if phase == 0 or missed:
             if fin_fresh or self._observe is None:
                 sp = self.law.step(command_rad, fin_angle_rad, swash_angle_rad)

@@ -42,6 +42,7 @@ class FinPid:
         "_kd",
         "_ki",
         "_kp",
+        "_span",
         "_sum",
         "gains",
         "name",
@@ -66,6 +67,7 @@ class FinPid:
         self._sum = 0.0
         self._d = 0.0
         self._e_prev = 0.0
+        self._span = 1  # fin-loop periods since the last step (more after skip())
 
     def reset(
         self, fin_angle_rad: float, swash_angle_rad: float, fin_rate_rad_s: float = 0.0
@@ -74,6 +76,7 @@ class FinPid:
         self._sum = 0.0
         self._d = 0.0
         self._e_prev = 0.0
+        self._span = 1
         self.telemetry = FinLoopTelemetry(
             planned_reference_rad=fin_angle_rad, rejected_inputs=self.telemetry.rejected_inputs
         )
@@ -83,22 +86,39 @@ class FinPid:
         """The clamped integral of the error, ∫e dt [rad·s]."""
         return self._sum
 
+    def skip(self, command_rad: float) -> None:
+        """A fin-step deadline the harness missed (a stall): the next :meth:`step` spans one
+        more period. Before, it took the whole gap for one T_s: a derivative kick of the gap's
+        length in periods, and an integral short by the gap."""
+        self._span += 1
+
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
         """One fin-loop step of eq. 42. A non-finite command or fin angle holds the last
         set-point and the state (integral, derivative), and is counted in
-        ``telemetry.rejected_inputs``."""
+        ``telemetry.rejected_inputs``.
+
+        After :meth:`skip` (n periods since the last step) the step is what n steps would
+        have given with the error moving linearly from the last one to this one, as the
+        swashplate PD does across missed ticks: the rectangle sum of those n errors, clamped
+        once, and the derivative over n·T_s with the filter decayed by β_cf^n. For n = 1 the
+        numbers are eq. 42's exactly."""
         e = command_rad - fin_angle_rad
         t = self.telemetry
         if not math.isfinite(e):
             t.rejected_inputs += 1
             return t.swash_setpoint_rad
-        s = self._sum + e * self.ts_s
+        n = self._span
+        self._span = 1
+        e_prev = self._e_prev
+        ts = self.ts_s
+        if n == 1:
+            s = self._sum + e * ts
+        else:  # Σ_{k=1..n} (e_prev + (e − e_prev)·k/n)·T_s
+            s = self._sum + (n * e_prev + 0.5 * (n + 1) * (e - e_prev)) * ts
         lim = self._i_lim
         self._sum = lim if s > lim else (-lim if s < -lim else s)
-        self._d = (
-            self.gains.beta * self._d
-            + self._kd * (1.0 - self.gains.beta) * (e - self._e_prev) / self.ts_s
-        )
+        decay = self.gains.beta**n
+        self._d = decay * self._d + self._kd * (1.0 - decay) * (e - e_prev) / (n * ts)
         self._e_prev = e
         u = self._kp * e + self._ki * self._sum + self._d
         umax = self.swash_limit_rad

@@ -484,3 +484,60 @@ def test_the_first_move_takes_the_compensation_off_and_resets_pin_their_states(c
     assert law.eso.d == 0.0
     law.reset(math.radians(30.0), math.radians(20.0))  # inside: d̂ balances the swashplate
     assert law.eso.d != 0.0
+
+
+@pytest.mark.parametrize(
+    ("gap_ticks", "missed", "late"), [(17, 3, True), (13, 2, False), (50, 10, True)]
+)
+def test_a_stall_leaves_the_plan_and_the_observer_on_time(
+    cfg, gap_ticks: int, missed: int, late: bool
+) -> None:
+    """The servo misses ``gap_ticks`` − 1 base ticks in the middle of a move (the harness
+    stalled) and then ticks once. Compared with a servo that ran every tick on the same held
+    samples: the plan (which depends on the command and time only) is the same; the ESO has
+    run one sub-step per base tick by the next fin step; and where the gap ends on a
+    deadline of its own, the ESO's estimates are the same too (with the samples held it
+    only predicts). Before, the plan fell behind by every missed fin step but one and the
+    ESO lost every sub-step beyond one period (9 fin steps and 45 sub-steps on the 50-tick
+    gap)."""
+    stalled, every_tick = build_fin_servo("mpc", cfg), build_fin_servo("mpc", cfg)
+    cmd, swash = math.radians(40.0), math.radians(10.0)
+    substeps: dict[int, int] = {}
+
+    class CountingEso(NonlinearEso):
+        __slots__ = ()
+
+        def predict(self, u: float) -> None:
+            substeps[id(self)] = substeps.get(id(self), 0) + 1
+            super().predict(u)
+
+    for servo in (stalled, every_tick):
+        servo.law.eso.__class__ = CountingEso
+        servo.reset(0.0, swash)
+    fin = 0.0
+    for k in range(103):  # a move under way, a fresh sample every tick (fin steps at 0, 5…)
+        fin = math.radians(0.02 * k)
+        stalled.tick(cmd, fin, swash)
+        every_tick.tick(cmd, fin, swash)
+    for _ in range(gap_ticks - 1):
+        every_tick.tick(cmd, fin, swash, False)  # held samples, nothing new
+    fin += math.radians(0.3)
+    stalled.tick(cmd, fin, swash, True, gap_ticks)
+    every_tick.tick(cmd, fin, swash)
+    assert stalled.fin_steps_missed == missed  # deadlines 105, 110… among ticks 103…
+    a, b = stalled.law, every_tick.law
+    assert a.td.alpha == pytest.approx(b.td.alpha, abs=1e-12)
+    assert a.td.omega == pytest.approx(b.td.omega, abs=1e-12)
+    if not late:
+        for x in ("x1", "x2", "x3", "d"):
+            assert getattr(a.eso, x) == pytest.approx(getattr(b.eso, x), rel=1e-9, abs=1e-12)
+    ticks_after = 1
+    while not stalled.fin_step_due:  # on to the next fin step, the same fresh samples
+        ticks_after += 1
+        fin += math.radians(0.01)
+        stalled.tick(cmd, fin, swash)
+        every_tick.tick(cmd, fin, swash)
+    stalled.tick(cmd, fin, swash)
+    every_tick.tick(cmd, fin, swash)
+    ticks = 103 + gap_ticks - 1 + 1 + ticks_after  # every_tick's: one sub-step each
+    assert substeps[id(a.eso)] == substeps[id(b.eso)] == ticks

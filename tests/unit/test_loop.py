@@ -806,6 +806,9 @@ class StubLaw:
     ) -> None:
         self.telemetry.qp_failures_in_row = 0
 
+    def skip(self, command_rad: float) -> None:
+        pass
+
     def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
         self.telemetry.qp_failures_in_row = self.failures
         if self.failures:

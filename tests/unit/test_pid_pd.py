@@ -111,6 +111,9 @@ def test_fin_servo_keeps_its_fin_steps_on_the_grid_across_missed_ticks() -> None
         def reset(self, fin, swash, rate=0.0):
             inner.law.reset(fin, swash, rate)
 
+        def skip(self, cmd):
+            inner.law.skip(cmd)
+
         def step(self, *a):
             steps.append(now[0])
             return inner.law.step(*a)
@@ -192,6 +195,9 @@ def test_fin_servo_runs_law_every_fifth_tick():
         def reset(self, fin, swash, rate=0.0):
             inner.law.reset(fin, swash, rate)
 
+        def skip(self, cmd):
+            inner.law.skip(cmd)
+
         def step(self, *a):
             calls.append(a)
             return inner.law.step(*a)
@@ -217,6 +223,9 @@ def test_fin_servo_gives_an_observing_law_the_ticks_in_between():
 
         def reset(self, fin, swash, rate=0.0):
             pass
+
+        def skip(self, cmd):
+            events.append(("skip", cmd))
 
         def step(self, cmd, fin, swash, fin_fresh=True):
             events.append(("step", fin))
@@ -289,3 +298,63 @@ def test_servo_output_is_finite_for_normal_input():
     servo.reset(0.0, 0.0)
     assert math.isfinite(servo.tick(0.5, 0.1, 0.0))
     assert isinstance(servo, FinServo)
+
+
+@pytest.mark.parametrize("periods", [2, 3, 8])
+def test_pid_after_skipped_periods_equals_the_steps_of_a_linearly_moving_error(
+    periods: int,
+) -> None:
+    """``skip()`` for each missed fin-step deadline, then ``step``: what the missed steps
+    would have given with the error moving linearly over the gap (the integral's rectangle
+    sum, the derivative over n·T_s, the filter decayed by β^n), as the swashplate PD does.
+    Before, the step took the gap for one T_s: a derivative kick n times too large and an
+    integral short by the gap."""
+    gap, ref = pid(kp=0.5, ki=3.0, kd=0.2, beta=0.4), pid(kp=0.5, ki=3.0, kd=0.2, beta=0.4)
+    for c in (gap, ref):
+        c.reset(0.0, 0.0)
+        c.step(0.1, 0.0, 0.0)  # e0 = 0.1
+    e0, e1 = 0.1, -0.2
+    for _ in range(periods - 1):
+        gap.skip(0.1)
+    u_gap = gap.step(0.1, 0.1 - e1, 0.0)
+    for k in range(1, periods + 1):
+        u_ref = ref.step(0.1, 0.1 - (e0 + (e1 - e0) * k / periods), 0.0)
+    assert u_gap == pytest.approx(u_ref, rel=1e-12)
+    assert gap.integral_rad_s == pytest.approx(ref.integral_rad_s, rel=1e-12)
+    # and one period again afterwards
+    assert gap.step(0.1, 0.3, 0.0) == pytest.approx(ref.step(0.1, 0.3, 0.0), rel=1e-12)
+
+
+def test_fin_servo_skips_each_missed_fin_step_but_the_one_it_runs_late() -> None:
+    """A gap over fin-step deadlines: the law's ``skip`` for each missed deadline except the
+    one whose step runs late on this tick; all of them when this tick is itself a deadline
+    (its own step runs on time)."""
+    cfg = load_controller_config()
+    inner = build_fin_servo("pid1", cfg)
+    calls: list[str] = []
+
+    class RecordingLaw:
+        name, ts_s, telemetry = "record", inner.law.ts_s, inner.law.telemetry
+
+        def reset(self, fin, swash, rate=0.0):
+            pass
+
+        def skip(self, cmd):
+            calls.append("skip")
+
+        def step(self, *a):
+            calls.append("step")
+            return 0.0
+
+    servo = FinServo(RecordingLaw(), inner.pd)
+    servo.reset(0.0, 0.0)
+    servo.tick(0.1, 0.0, 0.0)  # tick 0: a fin step
+    calls.clear()
+    servo.tick(0.1, 0.0, 0.0, True, 17)  # ticks 1…16 missed (5, 10, 15), tick 17 late
+    assert calls == ["skip", "skip", "step"] and servo.fin_steps_missed == 3
+    calls.clear()
+    servo.tick(0.1, 0.0, 0.0, True, 8)  # 18…24 missed (20), tick 25 a deadline of its own
+    assert calls == ["skip", "step"] and servo.fin_steps_missed == 1
+    calls.clear()
+    servo.tick(0.1, 0.0, 0.0, True, 3)  # 26, 27 missed, no deadline among them: tick 28
+    assert calls == [] and servo.fin_steps_missed == 0

@@ -450,6 +450,9 @@ def test_a_crash_before_the_first_tick_still_sends_the_valve_neutral() -> None:
         ) -> None:
             pass
 
+        def skip(self, command_rad: float) -> None:
+            pass
+
         def step(self, command_rad: float, fin_angle_rad: float, swash_angle_rad: float) -> float:
             raise RuntimeError("first use exploded")
 

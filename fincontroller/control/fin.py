@@ -12,6 +12,11 @@ from __future__ import annotations
 from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry
 from fincontroller.control.swashplate import SwashplatePD
 
+#: After a stall the law skips at most this many missed fin steps (100 ms at Ts = 5 ms,
+#: ≈ 8 µs each for the MPC), so that the tick after a long stall stays short; beyond it the
+#: law runs behind real time by the rest, as it did before skipping existed.
+MAX_SKIPPED_FIN_STEPS = 20
+
 
 class FinServo:
     """Multi-rate fin servo: ``law`` every ``decimation`` ticks, ``pd`` every tick.
@@ -99,7 +104,8 @@ class FinServo:
         Before, the phase counted executed ticks only, so a gap shifted every later fin step
         and a fin step due in the gap waited for the shifted grid, uncounted. The law's
         :meth:`~fincontroller.control.base.FinAngleLaw.skip` is called for each missed
-        deadline but the one it runs for, so that its planner and observer stay on time."""
+        deadline but the one it runs for (at most ``MAX_SKIPPED_FIN_STEPS``), so that its
+        planner and observer stay on time."""
         dec = self.decimation
         phase = self._count  # this tick's place on the grid (0: a fin-step deadline)
         missed = 0
@@ -112,7 +118,7 @@ class FinServo:
             # keep the law on time: each missed deadline but the one run late now (all of
             # them when this tick is itself a deadline) is skipped, with no measurement
             skip = self.law.skip
-            for _ in range(missed if phase == 0 else missed - 1):
+            for _ in range(min(missed if phase == 0 else missed - 1, MAX_SKIPPED_FIN_STEPS)):
                 skip(command_rad)
         if phase == 0 or missed:
             if fin_fresh or self._observe is None:

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from fincontroller.control.config import DEG
-from fincontroller.control.fin import FinServo
+from fincontroller.control.fin import MAX_SKIPPED_FIN_STEPS, FinServo
 from fincontroller.control.pid import FinPid, PidGains
 from fincontroller.control.registry import build_fin_servo
 from fincontroller.control.swashplate import SwashPdGains, SwashplatePD
@@ -358,3 +358,7 @@ def test_fin_servo_skips_each_missed_fin_step_but_the_one_it_runs_late() -> None
     calls.clear()
     servo.tick(0.1, 0.0, 0.0, True, 3)  # 26, 27 missed, no deadline among them: tick 28
     assert calls == [] and servo.fin_steps_missed == 0
+    calls.clear()
+    servo.tick(0.1, 0.0, 0.0, True, 502)  # 29…529 missed (100 deadlines), tick 530 its own
+    assert servo.fin_steps_missed == 100
+    assert calls == ["skip"] * MAX_SKIPPED_FIN_STEPS + ["step"]  # the tick stays short

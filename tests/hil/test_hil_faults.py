@@ -61,14 +61,12 @@ def test_injected_fault_is_named_valve_neutral_and_reset_restores(shared_session
         assert s.listener.fin_range_since(t_hold) < 0.5
     # Reset is refused while the cause is present (for latched sensor/HPU causes) …
     rc, out = rig.finctl("reset")
-    if name.endswith("_e2e"):
-        # the E2E count can restart between two frames that arrive together over the ptys;
-        # a refusal must still leave the FAULT, an acceptance is STANDBY
-        assert rig.status()["mode"] == ("STANDBY" if rc == 0 else "FAULT"), (rc, out)
-    else:
-        # a timeout, an HPU level or a paused node: present all the while it is injected
-        # (before, rc 0 or not was not checked at all, and nothing held for rc != 0)
-        assert rc == 1 and "refused" in out and rig.status()["mode"] == "FAULT", (rc, out)
+    # a timeout, an HPU level, a paused node or a sensor failing E2E: present all the while
+    # it is injected. (Before, rc 0 or not was not checked at all. Before the E2E window
+    # (5 bad of the last 20 frames), a run of bad frames could restart between two frames
+    # arriving together over the ptys and let a reset through: the E2E cases accepted
+    # either outcome.)
+    assert rc == 1 and "refused" in out and rig.status()["mode"] == "FAULT", (rc, out)
     # … and accepted once it is gone; control is restored.
     s.inject()
     time.sleep(0.3)

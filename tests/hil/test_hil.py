@@ -250,20 +250,20 @@ def test_flood_of_unrelated_frames_keeps_loop_timing(session):
     frame = can.Message(arbitration_id=0x555, data=b"\x00" * 8, is_extended_id=False)
     flooding = threading.Event()
     stop = threading.Event()
-    sent = [0, 0.0]  # frames, seconds flooded
+    sent = [0, 0.0]  # frames sent (accepted by the bus), seconds flooded
 
     def flood() -> None:  # 5 frames per ms on the absolute clock while flooding is set
         while not stop.is_set():
             if not flooding.wait(0.01):
                 continue
-            t0, n = time.monotonic(), 0
+            t0, n, ok = time.monotonic(), 0, 0
             while flooding.is_set() and not stop.is_set():
                 due = int((time.monotonic() - t0) * 5000)
                 while n < due:
-                    bus.send(frame)
+                    ok += bus.send(frame)  # a refused frame is no load on the daemon
                     n += 1
                 time.sleep(0.001)
-            sent[0] += n
+            sent[0] += ok
             sent[1] += time.monotonic() - t0
 
     th = threading.Thread(target=flood, daemon=True)

@@ -4,12 +4,32 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import signal
+
+#: what the number types take: ASCII digits, a sign, a point and an exponent, nothing
+#: around them (Python's own int() and float() also take "1_0", " 3 " and other
+#: scripts' digits, e.g. "٣")
+_INT = re.compile(r"[+-]?[0-9]+")
+_FLOAT = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?|[+-]?(inf|infinity|nan)",
+                    re.IGNORECASE)  # fmt: skip
+
+
+def _int(text: str) -> int:
+    if not _INT.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
+    return int(text)
+
+
+def _float(text: str) -> float:
+    if not _FLOAT.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}")
+    return float(text)
 
 
 def positive_int(text: str) -> int:
     """An integer of at least 1 (a count of steps)."""
-    n = int(text)
+    n = _int(text)
     if n < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
     return n
@@ -17,7 +37,7 @@ def positive_int(text: str) -> int:
 
 def non_negative_int(text: str) -> int:
     """An integer of at least 0 (0 often meaning: no limit)."""
-    n = int(text)
+    n = _int(text)
     if n < 0:
         raise argparse.ArgumentTypeError(f"must be 0 or more, got {n}")
     return n
@@ -25,7 +45,7 @@ def non_negative_int(text: str) -> int:
 
 def finite_float(text: str) -> float:
     """A finite number (no nan, inf or overflow to inf)."""
-    value = float(text)
+    value = _float(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
     return value
@@ -38,7 +58,7 @@ MAX_SECONDS = 86_400.0
 
 def positive_seconds(text: str) -> float:
     """A finite, positive duration in seconds, at most :data:`MAX_SECONDS`."""
-    value = float(text)
+    value = _float(text)
     if not (math.isfinite(value) and 0.0 < value <= MAX_SECONDS):
         raise argparse.ArgumentTypeError(
             f"must be a positive number of seconds up to {MAX_SECONDS:g} (a day), got {text}"
@@ -48,7 +68,7 @@ def positive_seconds(text: str) -> float:
 
 def fifo_priority(text: str) -> int:
     """A SCHED_FIFO priority, 1–99."""
-    value = int(text)
+    value = _int(text)
     if not 1 <= value <= 99:
         raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is 1..99, got {value}")
     return value

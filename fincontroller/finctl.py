@@ -3,7 +3,9 @@
 Talks newline-delimited JSON to the service's Unix socket (``service.socket``; default
 ``$FINCTL_SOCKET`` or ``/run/fincontroller/control.sock``). Exit status: 0 done,
 1 refused by the service (the reason is printed), 2 daemon unreachable or bad usage,
-3 the output could not be written (a full disk; a closed pipe, e.g. ``| head``, silently).
+3 the output could not be written (a full disk; a closed pipe, e.g. ``| head``, silently),
+4 a state-changing request got no answer in time: it may or may not have been applied
+(``finctl status`` tells).
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ def _mode_name(text: str) -> str:
 
 
 DEFAULT_SOCKET = "/run/fincontroller/control.sock"
-EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, EXIT_OUTPUT = 0, 1, 2, 3
+EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, EXIT_OUTPUT, EXIT_UNKNOWN = 0, 1, 2, 3, 4
+#: the requests that change nothing (answered again on a new connection if need be)
+READ_ONLY = ("status", "faults")
 
 
 class Unreachable(Exception):  # noqa: N818 - reads better at the call site
@@ -38,6 +42,10 @@ class Unreachable(Exception):  # noqa: N818 - reads better at the call site
 
 class _Closed(Unreachable):
     """The service closed the connection (or reset it) before answering."""
+
+
+class NoAnswer(Unreachable):
+    """A state-changing request was sent but not answered in time: its outcome is unknown."""
 
 
 class Client:
@@ -83,7 +91,7 @@ class Client:
         try:
             return self._call(doc)
         except _Closed:
-            if doc.get("cmd") not in ("status", "faults"):
+            if doc.get("cmd") not in READ_ONLY:
                 raise
             self.close()
             return self._call(doc)
@@ -91,17 +99,35 @@ class Client:
     def _call(self, doc: dict[str, Any]) -> dict[str, Any]:
         if self._sock is None:
             self.connect()
-        assert self._sock is not None
+        sock = self._sock
+        assert sock is not None
+        # one deadline for the whole answer: a per-read timeout let a peer dripping a byte
+        # every 2 s keep finctl waiting for good
+        deadline = time.monotonic() + self.timeout_s
         try:
-            self._sock.sendall((json.dumps(doc, allow_nan=False) + "\n").encode())
+            # a broken pipe: the service answered and closed before we sent (e.g. "too
+            # many connections"); its answer may be waiting
+            with contextlib.suppress(BrokenPipeError):
+                sock.sendall((json.dumps(doc, allow_nan=False) + "\n").encode())
             while b"\n" not in self._buf:
-                chunk = self._sock.recv(65536)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError
+                sock.settimeout(remaining)
+                chunk = sock.recv(65536)
                 if not chunk:
-                    raise _Closed("fincontroller closed the connection")
+                    raise _Closed("fincontroller closed the connection without an answer")
                 self._buf += chunk
         except TimeoutError:
-            raise Unreachable(f"fincontroller did not answer within {self.timeout_s:g} s") from None
-        except (BrokenPipeError, ConnectionResetError) as exc:
+            if doc.get("cmd") in READ_ONLY:
+                raise Unreachable(
+                    f"fincontroller did not answer within {self.timeout_s:g} s"
+                ) from None
+            raise NoAnswer(
+                f"fincontroller did not answer within {self.timeout_s:g} s: the request may "
+                "or may not have been applied (see finctl status)"
+            ) from None
+        except ConnectionResetError as exc:
             raise _Closed(f"connection to fincontroller failed: {exc}") from None
         except OSError as exc:
             raise Unreachable(f"connection to fincontroller failed: {exc}") from None
@@ -125,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="finctl", description=__doc__.split("\n\n")[0])
     p.add_argument(
         "--socket",
-        default=os.environ.get("FINCTL_SOCKET", DEFAULT_SOCKET),
+        default=os.environ.get("FINCTL_SOCKET") or DEFAULT_SOCKET,  # set but empty: default
         help="control socket of the service (default: $FINCTL_SOCKET or %(default)s)",
     )
     sub = p.add_subparsers(dest="command", required=True)
@@ -141,9 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("authority", help="take (local) or hand back (remote) control")
     a.add_argument("authority", choices=("local", "remote"))
     sp = sub.add_parser("setpoint", help="fin angle setpoint in degrees (LOCAL mode)")
-    sp.add_argument(
-        "deg", type=finite_float, help="degrees, e.g. 10 or -12.5 (an exponent needs --: -- -1e1)"
-    )
+    sp.add_argument("deg", type=finite_float, help="degrees, e.g. 10, -12.5 or -1e1")
     f = sub.add_parser("faults", help="every fault: level, count, first/last seen, latched")
     f.add_argument("--json", action="store_true")
     sub.add_parser("reset", help="reset a latched FAULT (only once its cause is gone)")
@@ -163,10 +187,10 @@ def format_status(s: dict[str, Any]) -> str:
     lines = [
         f"mode         {s.get('mode')}   authority {s.get('authority')}   "
         f"controller {s.get('controller')}",
-        f"fin angle    {s.get('fin_angle_deg'):8.2f} deg   command {s.get('command_deg'):8.2f} deg"
-        f"   limit {s.get('limit_deg'):6.2f} deg",
-        f"swashplate   {s.get('swash_deg'):8.2f} deg   swash sp {s.get('swash_setpoint_deg'):7.2f}"
-        f" deg   valve {s.get('valve_ma'):7.3f} mA",
+        f"fin angle    {s.get('fin_angle_deg'):8.2f} deg{_sample_mark(s.get('fin_sample'))}"
+        f"   command {s.get('command_deg'):8.2f} deg   limit {s.get('limit_deg'):6.2f} deg",
+        f"swashplate   {s.get('swash_deg'):8.2f} deg{_sample_mark(s.get('swash_sample'))}"
+        f"   swash sp {s.get('swash_setpoint_deg'):7.2f} deg   valve {s.get('valve_ma'):7.3f} mA",
         f"ship speed   {s.get('ship_speed_kn'):6.2f} kn   CCU command "
         f"{s.get('ccu', {}).get('command_deg', 0.0):7.2f} deg "
         f"({'fresh' if s.get('ccu', {}).get('fresh') else 'absent'}"
@@ -180,7 +204,7 @@ def format_status(s: dict[str, Any]) -> str:
         f"faults       {faults}" + (f"   (recent warnings: {warn})" if warn else ""),
         f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
         f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "
-        f"overruns {lp.get('overruns')}",
+        f"overruns {lp.get('overruns')}" + _age_mark(s.get("age_s")),
         f"counts       e2e errors {s.get('e2e_errors')}, foreign valve commands "
         f"{s.get('foreign_valve_commands')}, implausible samples "
         f"{s.get('implausible_samples')}, solver fallbacks {law.get('solver_fallbacks')}, "
@@ -188,6 +212,21 @@ def format_status(s: dict[str, Any]) -> str:
         f"{law.get('rejected_inputs')}",
     ]
     return "\n".join(lines)
+
+
+def _sample_mark(state: str | None) -> str:
+    """After an angle: nothing while its sensor is fresh; otherwise what the value is."""
+    return {"none": " (no sample)", "stale": " (stale)"}.get(state or "fresh", "")
+
+
+#: a status copy older than this is said to be (the loop publishes every 20 ms)
+STALE_STATUS_S = 0.2
+
+
+def _age_mark(age_s: float | None) -> str:
+    if age_s is None or age_s <= STALE_STATUS_S:
+        return ""
+    return f"   STATUS {age_s:.1f} s OLD (the loop is not ticking)"
 
 
 def _hpu_line(h: dict[str, Any]) -> str:
@@ -221,6 +260,10 @@ def _print_answer(answer: dict[str, Any], out: TextIO, err: TextIO) -> int:
         )
         return EXIT_OK
     print(f"finctl: {answer.get('error', 'refused')}", file=err)
+    if answer.get("busy"):  # not the service's verdict: it could not take the request
+        return EXIT_UNREACHABLE
+    if answer.get("outcome_unknown"):
+        return EXIT_UNKNOWN
     return EXIT_REFUSED
 
 
@@ -232,6 +275,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
         rc = _dispatch(client, args, out, err)
         out.flush()  # a failed write shows here, not as a traceback at interpreter exit
         return rc
+    except NoAnswer as exc:
+        print(f"finctl: {exc}", file=err)
+        return EXIT_UNKNOWN
     except Unreachable as exc:
         print(f"finctl: {exc}", file=err)
         return EXIT_UNREACHABLE
@@ -309,8 +355,25 @@ def _watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_OK
 
 
+def _negative_setpoint_as_value(argv: list[str]) -> list[str]:
+    """``setpoint -1e1``: argparse takes "-1e1" for an option (it knows only -1 and -1.5 as
+    negative numbers) and said "the following arguments are required: deg"; a negative
+    number right after ``setpoint`` is its value."""
+    out = list(argv)
+    if "setpoint" in out and "--" not in out:
+        i = out.index("setpoint") + 1
+        if i < len(out) and out[i].startswith("-"):
+            try:
+                float(out[i])
+            except ValueError:
+                return out
+            out.insert(i, "--")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run(build_parser().parse_args(argv))
+    argv = sys.argv[1:] if argv is None else argv
+    return run(build_parser().parse_args(_negative_setpoint_as_value(argv)))
 
 
 if __name__ == "__main__":

@@ -23,11 +23,13 @@ import grp
 import json
 import math
 import os
+import select
 import socket
 import socketserver
 import stat
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +39,16 @@ from fincontroller.runtime.modes import Authority, parse_mode
 SOCKET_MODE = 0o660
 ANSWER_TIMEOUT_S = 1.0
 MAX_LINE = 4096
-#: connections served at once; one more is answered with an error and closed. Each is a
+#: connections served at once (then OVERFLOW_CONNECTIONS more, one request each). Each is a
 #: thread (its stack locked and resident under mlockall: ~8 MB), and the GIL they take is
 #: the real-time loop's (measured once, docs/operator.md: 100 idle connections locked
 #: 1.5 GB under mlockall, 4 busy ones raised the loop's lateness p99 from 12 µs to 2.4 ms).
 MAX_CONNECTIONS = 16
+#: beyond them, this many more connections are each served one request within
+#: ``OVERFLOW_TIMEOUT_S`` and closed, so that sixteen idle or watching clients cannot lock
+#: the operator out of ``finctl mode standby`` (before, the seventeenth was refused)
+OVERFLOW_CONNECTIONS = 4
+OVERFLOW_TIMEOUT_S = 2.0
 #: a connection that sends no complete request for this long is closed (finctl watch asks
 #: every --interval, 0.5 s by default)
 IDLE_TIMEOUT_S = 60.0
@@ -59,23 +66,37 @@ class Dispatcher:
     def __init__(self, loop: ControlLoop, answer_timeout_s: float = ANSWER_TIMEOUT_S) -> None:
         self.loop = loop
         self.answer_timeout_s = answer_timeout_s
+        #: the socket's own counters for the status document (set by the server)
+        self.socket_stats: Callable[[], dict[str, int]] | None = None
+        #: state-changing requests not applied because their client had gone (it gave up
+        #: waiting: applying them later would change what the operator was told failed)
+        self.abandoned = 0
+        self._lock = threading.Lock()
 
-    def handle(self, doc: Any) -> dict[str, Any]:
+    def handle(self, doc: Any, client_gone: Callable[[], bool] | None = None) -> dict[str, Any]:
+        """The answer to ``doc``. ``client_gone``: asked right before a state-changing
+        request goes to the loop; True drops it (counted in ``abandoned``)."""
         if not isinstance(doc, dict) or not isinstance(doc.get("cmd"), str):
             return _err('a request is a JSON object with a "cmd" string')
         cmd = doc["cmd"]
+        submit = self._submit
         try:
             if cmd == "status":
-                return {"ok": True, "status": self.loop.status()}
+                status = self.loop.status()
+                if self.socket_stats is not None:
+                    status["control_socket"] = self.socket_stats() | {
+                        "abandoned_requests": self.abandoned
+                    }
+                return {"ok": True, "status": status}
             if cmd == "faults":
                 return {"ok": True, **self.loop.faults_detail()}
             if cmd == "mode":
-                return self._submit(Request("mode", parse_mode(str(doc.get("mode", "")))))
+                return submit(Request("mode", parse_mode(str(doc.get("mode", "")))), client_gone)
             if cmd == "authority":
                 text = str(doc.get("authority", "")).strip().upper()
                 if text not in Authority.__members__:
                     return _err(f"authority must be local or remote, got {doc.get('authority')!r}")
-                return self._submit(Request("authority", Authority[text]))
+                return submit(Request("authority", Authority[text]), client_gone)
             if cmd == "setpoint":
                 deg = doc.get("deg")
                 if isinstance(deg, bool) or not isinstance(deg, (int, float)):
@@ -86,19 +107,25 @@ class Dispatcher:
                     finite = False
                 if not finite:
                     return _err("setpoint must be a finite number of degrees")
-                return self._submit(Request("setpoint", math.radians(deg)))
+                return submit(Request("setpoint", math.radians(deg)), client_gone)
             if cmd == "reset":
-                return self._submit(Request("reset"))
+                return submit(Request("reset"), client_gone)
         except ValueError as exc:
             return _err(str(exc))
         except RuntimeError as exc:  # StatusBoard.read: no consistent copy (loop stuck mid-write)
             return _err(f"{cmd}: the loop state could not be read ({exc}); try again")
         return _err(f"unknown command {cmd!r} (status, faults, mode, authority, setpoint, reset)")
 
-    def _submit(self, req: Request) -> dict[str, Any]:
+    def _submit(
+        self, req: Request, client_gone: Callable[[], bool] | None = None
+    ) -> dict[str, Any]:
         loop = self.loop
         if loop.stopping or not loop.running:
             return _err("the controller loop is not running (starting or stopping)")
+        if client_gone is not None and client_gone():
+            with self._lock:
+                self.abandoned += 1
+            return _err("the client hung up before its request was applied (not applied)")
         loop.submit(req)
         if not req.done.wait(self.answer_timeout_s):
             # Too slow: withdraw it, unless the loop has taken it already (then it is being
@@ -109,16 +136,19 @@ class Dispatcher:
                     "(request dropped)"
                 )
             if not req.done.wait(self.answer_timeout_s):
-                return _err(
+                out = _err(
                     "the controller loop took the request but did not answer within "
                     f"{2 * self.answer_timeout_s:g} s: it may still be applied "
                     "(see finctl status)"
                 )
+                out["outcome_unknown"] = True
+                return out
+        mode, authority = req.mode, req.authority
         out: dict[str, Any] = {
             "ok": req.accepted,
             "reason": req.reason,
-            "mode": loop.modes.mode.name,
-            "authority": loop.modes.authority.name,
+            "mode": mode.name if mode is not None else loop.modes.mode.name,
+            "authority": authority.name if authority is not None else loop.modes.authority.name,
         }
         if not req.accepted:
             out["error"] = f"refused: {req.reason}"
@@ -134,18 +164,30 @@ class _Handler(socketserver.StreamRequestHandler):
     timeout = IDLE_TIMEOUT_S  # applied to the connection by StreamRequestHandler.setup
 
     def handle(self) -> None:
-        if not self.server.admit():
+        slot = self.server.admit()
+        if slot is None:
             with contextlib.suppress(OSError):
-                self.wfile.write(b'{"ok":false,"error":"too many connections"}\n')
+                self.wfile.write(b'{"ok":false,"busy":true,"error":"too many connections"}\n')
                 self.wfile.flush()
             return
         try:
-            self._serve()
+            if slot == "overflow":  # one request, soon, then closed
+                self._serve(timeout_s=OVERFLOW_TIMEOUT_S, max_requests=1)
+            else:
+                self._serve()
         finally:
-            self.server.leave()
+            self.server.leave(slot)
 
-    def _serve(self) -> None:
-        """Answer each line until EOF, an error, or ``timeout`` s without a complete request.
+    def _client_gone(self) -> bool:
+        """The client closed its end (POLLHUP: both directions; a client that only shut
+        down its sending side still waits for the answer)."""
+        p = select.poll()
+        p.register(self.connection, select.POLLHUP)
+        return any(ev & select.POLLHUP for _, ev in p.poll(0))
+
+    def _serve(self, timeout_s: float | None = None, max_requests: int = 0) -> None:
+        """Answer each line until EOF, an error, or ``timeout`` s without a complete request
+        (``timeout_s`` instead if given; at most ``max_requests`` answers if > 0).
 
         The idle limit is a deadline from the last answer, not a per-read timeout: a
         client dripping a byte now and then (never a whole request) is closed too, so
@@ -155,7 +197,9 @@ class _Handler(socketserver.StreamRequestHandler):
         buf = bytearray()
         skipping = False  # discarding the rest of an over-long line (already answered)
         last = 0.0
-        deadline = time.monotonic() + self.timeout
+        timeout = self.timeout if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout
+        answered = 0
         while True:
             nl = buf.find(b"\n")
             if skipping:
@@ -176,11 +220,14 @@ class _Handler(socketserver.StreamRequestHandler):
                     self.wfile.flush()
                 except OSError:
                     return
+                answered += 1
+                if answered == max_requests:
+                    return
                 now = time.monotonic()
                 if now - last < MIN_REQUEST_INTERVAL_S:
                     time.sleep(MIN_REQUEST_INTERVAL_S - (now - last))
                 last = time.monotonic()
-                deadline = last + self.timeout
+                deadline = last + timeout
                 continue
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -203,7 +250,7 @@ class _Handler(socketserver.StreamRequestHandler):
             return _err(f"not JSON: {exc}")
         except RecursionError:
             return _err("not JSON: nested too deeply")
-        return self.server.dispatcher.handle(doc)
+        return self.server.dispatcher.handle(doc, self._client_gone)
 
 
 class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
@@ -215,20 +262,40 @@ class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
         self.dispatcher = dispatcher
         self._lock = threading.Lock()
         self.connections = 0
+        self.overflow_connections = 0  # open now, beyond MAX_CONNECTIONS
+        self.overflow_served = 0  # connections served in an overflow slot, since start
         self.refused_connections = 0
+        dispatcher.socket_stats = self.stats
         super().__init__(path, _Handler, bind_and_activate=False)
 
-    def admit(self) -> bool:
+    def admit(self) -> str | None:
+        """A slot for a new connection: ``"normal"``, ``"overflow"`` (one request), or
+        None (refused, counted)."""
         with self._lock:
-            if self.connections >= MAX_CONNECTIONS:
-                self.refused_connections += 1
-                return False
-            self.connections += 1
-            return True
+            if self.connections < MAX_CONNECTIONS:
+                self.connections += 1
+                return "normal"
+            if self.overflow_connections < OVERFLOW_CONNECTIONS:
+                self.overflow_connections += 1
+                self.overflow_served += 1
+                return "overflow"
+            self.refused_connections += 1
+            return None
 
-    def leave(self) -> None:
+    def leave(self, slot: str) -> None:
         with self._lock:
-            self.connections -= 1
+            if slot == "overflow":
+                self.overflow_connections -= 1
+            else:
+                self.connections -= 1
+
+    def stats(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "connections": self.connections + self.overflow_connections,
+                "overflow_served": self.overflow_served,
+                "refused_connections": self.refused_connections,
+            }
 
 
 def _lock_socket_path(path: Path) -> int:

@@ -149,18 +149,24 @@ class FakeClock:
 class Request:
     """An operator request handed to the loop; the loop answers at a tick boundary."""
 
-    __slots__ = ("accepted", "done", "kind", "reason", "value")
+    __slots__ = ("accepted", "authority", "done", "kind", "mode", "reason", "value")
 
     def __init__(self, kind: str, value: Any = None) -> None:
         self.kind = kind  # "mode" | "authority" | "setpoint" | "reset"
         self.value = value
         self.accepted = False
         self.reason = ""
+        self.mode: Mode | None = None  # the mode and authority right after this request
+        self.authority: Authority | None = None
         self.done = threading.Event()
 
-    def answer(self, d: Decision) -> None:
+    def answer(self, d: Decision, mode: Mode, authority: Authority) -> None:
+        """The loop's verdict, with the mode and authority it left (read later by the
+        socket thread, they could already show another request's or a trip's result)."""
         self.accepted = d.accepted
         self.reason = d.reason
+        self.mode = mode
+        self.authority = authority
         self.done.set()
 
 
@@ -203,7 +209,19 @@ STATUS_FIELDS = (
     "hpu_oil_temp_c",
     "hpu_motor_running",
     "hpu_filter_clogged",
+    "fin_sample",  # SAMPLE_NONE / SAMPLE_FRESH / SAMPLE_STALE
+    "swash_sample",
 )
+
+#: whether a sensor's last sample is within its timeout (status ``fin_sample``, ``swash_sample``)
+SAMPLE_NONE, SAMPLE_FRESH, SAMPLE_STALE = 0, 1, 2
+SAMPLE_NAMES = ("none", "fresh", "stale")
+
+
+def _sample_state(last_ns: int, now: int, timeout_ns: int) -> int:
+    if last_ns < 0:
+        return SAMPLE_NONE
+    return SAMPLE_FRESH if now - last_ns <= timeout_ns else SAMPLE_STALE
 
 
 class StatusBoard:
@@ -400,6 +418,10 @@ class ControlLoop:
         self._diag_every = max(1, round(codec.cycle_time_s("ControllerDiagnostics") / tick_s))
         self._hb_every = max(1, round(codec.cycle_time_s("ControllerHeartbeat") / tick_s))
         self._publish_every = max(1, round(cfg.service.status_period_s / tick_s))
+        # ... and at least every status period of time: after missed ticks a count of
+        # executed ticks alone left the status seconds old (a FAULT shown as LOCAL for 1.7 s)
+        self._publish_period_ns = round(cfg.service.status_period_s * 1e9)
+        self._published_ns = 0
         self._ccu_timeout_ns = round(cfg.modes.ccu_timeout_s * 1e9)
         self._speed_points = cfg.modes.conventional_speed_limit
         self._zs_limit = cfg.modes.zero_speed_limit_deg * DEG
@@ -449,6 +471,7 @@ class ControlLoop:
         self._servo_running = False
         self._safe_swash = cfg.supervision.safe_state == "swash_zero"
         self._swash_timeout_ns = round(self.sup.limits.swash_timeout_s * 1e9)
+        self._fin_timeout_ns = round(self.sup.limits.fin_timeout_s * 1e9)
         self._safe_running = False
         self._stop = False
         self.stopping = False
@@ -777,7 +800,7 @@ class ControlLoop:
             self._send_heartbeat(self._node_state())
         if t % self._diag_every == 0:
             self._send_diag()
-        if t % self._publish_every == 0:
+        if t % self._publish_every == 0 or now - self._published_ns >= self._publish_period_ns:
             self._publish(now)
 
     # -- pieces -----------------------------------------------------------------------------
@@ -1077,11 +1100,18 @@ class ControlLoop:
                 elif d.accepted and abs(value) > self._local_limit:
                     d = Decision(
                         False,
-                        f"setpoint {math.degrees(value):.2f} deg beyond the local limit "
+                        f"setpoint {math.degrees(value):.12g} deg beyond the local limit "
                         f"±{math.degrees(self._local_limit):g} deg",
                     )
                 if d.accepted:
                     self.setpoint_rad = value
+                    lim = self._local_limit_now()
+                    if abs(value) > lim:
+                        d = Decision(
+                            True,
+                            f"held to ±{math.degrees(lim):.4g} deg, the speed limit at "
+                            f"{self.ship_speed_kn:.4g} kn",
+                        )
                 else:
                     modes.refused += 1  # refused_requests: every refused request
             elif req.kind == "reset":
@@ -1094,7 +1124,17 @@ class ControlLoop:
                 fin = self._fin_for_law if math.isfinite(self._fin_for_law) else 0.0
                 lim = self._local_limit
                 self.setpoint_rad = lim if fin > lim else (-lim if fin < -lim else fin)
-            req.answer(d)
+            req.answer(d, modes.mode, modes.authority)
+
+    def _local_limit_now(self) -> float:
+        """LOCAL's limit: ±``modes.local_limit_deg``, and under way (the last ship speed
+        above ``modes.zero_speed_max_kn``) the CONVENTIONAL speed limit as well, as ZERO_SPEED
+        has it. Before, an operator at 18 kn could drive 40° where CONVENTIONAL allows 22°."""
+        lim = self._local_limit
+        if self.ship_speed_kn > self._zs_max_kn:
+            conv = speed_limit_rad(self._speed_points, self.ship_speed_kn)
+            lim = conv if conv < lim else lim
+        return lim
 
     def _command(self, mode: Mode) -> float:
         if mode is Mode.PARK:
@@ -1110,7 +1150,7 @@ class ControlLoop:
                 lim = conv if conv < lim else lim
             c = self.ccu_command_rad
         else:  # LOCAL
-            lim = self._local_limit
+            lim = self._local_limit_now()
             c = self.setpoint_rad
         self.limit_rad = lim
         return lim if c > lim else (-lim if c < -lim else c)
@@ -1180,6 +1220,7 @@ class ControlLoop:
 
     def _publish(self, now: int) -> None:
         b = self.board
+        self._published_ns = now
         b.seq += 1  # odd: a write in progress (StatusBoard.read retries)
         try:
             b.ticks = self.ticks
@@ -1225,6 +1266,8 @@ class ControlLoop:
             b.hpu_oil_temp_c = x.oil_temp_c
             b.hpu_motor_running = self.hpu_motor.value
             b.hpu_filter_clogged = self.hpu_filter.value
+            b.fin_sample = _sample_state(x.fin_last_ns, now, self._fin_timeout_ns)
+            b.swash_sample = _sample_state(x.swash_last_ns, now, self._swash_timeout_ns)
         finally:  # even again even if a telemetry read raised: readers must not starve
             b.seq += 1
 
@@ -1246,12 +1289,20 @@ class ControlLoop:
         lat_p = percentiles_us(lat)
         fin_p = percentiles_us(self.fin_step.last(STATUS_WINDOW // self.servo.decimation))
         mode = s["mode"]
+        # how old this copy is: the loop publishes every status period, so more means the
+        # loop is stalled (or stopped)
+        age_s = max(0.0, (self.clock.monotonic_ns() - now) * 1e-9) if s["ticks"] else None
         return {
+            "age_s": None if age_s is None else round(age_s, 3),
             "mode": mode.name if isinstance(mode, Mode) else "INIT",
             "authority": s["authority"].name if isinstance(s["authority"], Authority) else "?",
             "fin_angle_deg": round(s["fin_rad"] / DEG, 3),
+            # the angles' last samples: "fresh" (within the sensor's timeout), "stale" (the
+            # value shown is the last one) or "none" (no sample yet: the value means nothing)
+            "fin_sample": SAMPLE_NAMES[s["fin_sample"]],
             "command_deg": round(s["command_rad"] / DEG, 3),
             "swash_deg": round(s["swash_rad"] / DEG, 3),
+            "swash_sample": SAMPLE_NAMES[s["swash_sample"]],
             "planned_deg": round(s["planned_rad"] / DEG, 3),
             "swash_setpoint_deg": round(s["swash_setpoint_rad"] / DEG, 3),
             "valve_ma": round(s["valve_a"] * 1000.0, 4),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import socket
@@ -450,24 +451,54 @@ def test_connections_beyond_the_limit_are_refused_and_idle_ones_time_out(
     idle_server, monkeypatch
 ) -> None:
     """Before: one thread per connection, unbounded and never timed out (100 idle ones
-    locked 1.5 GB under mlockall; 4 busy ones raised the loop's lateness p99 to 2.4 ms)."""
+    locked 1.5 GB under mlockall; 4 busy ones raised the loop's lateness p99 to 2.4 ms).
+    Beyond ``MAX_CONNECTIONS`` a few overflow connections get one request each; past
+    those a connection is refused as busy."""
     _, path = idle_server
     monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)
+    monkeypatch.setattr(control_socket, "OVERFLOW_TIMEOUT_S", 0.3)
     conns = [Conn(path) for _ in range(control_socket.MAX_CONNECTIONS)]
     for c in conns:  # each one served (and counted) before the next opens
         c.send(json.dumps({"cmd": "status"}).encode() + b"\n")
         assert c.answer()["ok"]
+    overflow = [Conn(path) for _ in range(control_socket.OVERFLOW_CONNECTIONS)]
+    time.sleep(0.05)  # each admitted in its slot
     extra = Conn(path)
-    assert extra.answer() == {"ok": False, "error": "too many connections"}
+    assert extra.answer() == {"ok": False, "busy": True, "error": "too many connections"}
     extra.close()
-    time.sleep(0.6)  # idle beyond the (test's) timeout: the server closes them
-    for c in conns:
+    overflow[0].send(json.dumps({"cmd": "status"}).encode() + b"\n")
+    status = overflow[0].answer()["status"]
+    assert status["control_socket"]["refused_connections"] == 1
+    assert status["control_socket"]["connections"] == 20
+    assert overflow[0].sock.recv(1) == b""  # one request, then closed
+    time.sleep(0.6)  # idle beyond the (test's) timeouts: the server closes them all
+    for c in conns + overflow:
         assert c.sock.recv(1) == b""  # closed by the server
         c.close()
     again = Conn(path)  # and there is room again
     again.send(json.dumps({"cmd": "status"}).encode() + b"\n")
-    assert again.answer()["ok"]
+    assert again.answer()["status"]["control_socket"]["connections"] == 1
     again.close()
+
+
+def test_sixteen_idle_connections_do_not_lock_the_operator_out(idle_server) -> None:
+    """``MAX_CONNECTIONS`` clients holding their connections (idle, or ``finctl watch``):
+    an operator's request is still served, in an overflow slot. Before, it was answered
+    "too many connections" for up to the 60 s idle limit (a watch: for good)."""
+    _, path = idle_server
+    conns = [Conn(path) for _ in range(control_socket.MAX_CONNECTIONS)]
+    for c in conns:
+        c.send(json.dumps({"cmd": "status"}).encode() + b"\n")
+        assert c.answer()["ok"]
+    from fincontroller import finctl
+
+    out, err = io.StringIO(), io.StringIO()
+    rc = finctl.run(finctl.build_parser().parse_args(["--socket", path, "status", "--json"]),
+                    out, err)  # fmt: skip
+    assert rc == 0, err.getvalue()
+    assert json.loads(out.getvalue())["control_socket"]["overflow_served"] == 1
+    for c in conns:
+        c.close()
 
 
 def test_a_client_dripping_bytes_is_closed_at_the_idle_deadline(idle_server, monkeypatch) -> None:
@@ -517,3 +548,57 @@ def test_finctl_watch_outlives_the_idle_timeout(idle_server, monkeypatch, capsys
     monkeypatch.setattr(control_socket._Handler, "timeout", 0.3)  # stands for the 60 s
     rc = finctl.main(["--socket", path, "watch", "--interval", "0.5", "--count", "2"])
     assert rc == 0, capsys.readouterr().err
+
+
+def test_a_request_whose_client_hung_up_is_not_applied(live: LiveRig) -> None:
+    """The socket thread reaches a ``mode park`` late (here: delayed 0.3 s), after its
+    client gave up and closed: it is not applied, and counted. Before, finctl reported
+    "did not answer" (exit 2) and the mode changed later all the same."""
+    disp = live.server.dispatcher
+    handle = disp.handle
+
+    def late(doc, client_gone=None):
+        time.sleep(0.3)  # the process starved: the client times out and leaves meanwhile
+        return handle(doc, client_gone)
+
+    disp.handle = late  # type: ignore[method-assign]
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(live.path)
+    s.sendall(json.dumps({"cmd": "mode", "mode": "park"}).encode() + b"\n")
+    s.close()
+    time.sleep(0.6)
+    assert live.rig.loop.modes.mode is Mode.STANDBY
+    disp.handle = handle  # type: ignore[method-assign]
+    (st,) = talk(live.path, {"cmd": "status"})
+    assert st["status"]["control_socket"]["abandoned_requests"] == 1
+    # a client that only shut down its sending side still waits: served and applied
+    assert talk(live.path, {"cmd": "authority", "authority": "local"})[0]["ok"]
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5)
+    s.connect(live.path)
+    s.sendall(json.dumps({"cmd": "mode", "mode": "park"}).encode() + b"\n")
+    s.shutdown(socket.SHUT_WR)
+    assert json.loads(s.makefile("rb").readline())["ok"]
+    s.close()
+    assert live.rig.loop.modes.mode is Mode.PARK
+
+
+def test_the_answer_shows_the_mode_the_request_left_not_a_later_one() -> None:
+    """The answer's mode and authority are those right after the loop applied the request.
+    Before, they were read when the socket thread got round to it: an accepted setpoint
+    printed "ok: mode FAULT" after a trip in between."""
+
+    class Modes:
+        mode, authority = Mode.FAULT, Authority.REMOTE  # what the loop is in by now
+
+    class Loop:
+        running, stopping, modes = True, False, Modes()
+
+        def submit(self, req: Request) -> Request:
+            from fincontroller.runtime.modes import Decision
+
+            req.answer(Decision(True), Mode.LOCAL, Authority.LOCAL)
+            return req
+
+    out = Dispatcher(Loop()).handle({"cmd": "setpoint", "deg": 10})  # type: ignore[arg-type]
+    assert out["ok"] and (out["mode"], out["authority"]) == ("LOCAL", "LOCAL")

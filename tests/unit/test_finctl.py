@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -111,7 +114,14 @@ def test_watch_refreshes(live: LiveRig) -> None:
         (["setpoint", "nan"], "argument deg: must be a finite number, got nan"),
         (["setpoint", "inf"], "argument deg: must be a finite number, got inf"),
         (["setpoint", "1e309"], "argument deg: must be a finite number, got 1e309"),
-        (["setpoint", "ten"], "argument deg: invalid finite_float value: 'ten'"),
+        (["setpoint", "ten"], "argument deg: not a number: 'ten'"),
+        # before: taken as Python reads them (10, 3, 3)
+        (["setpoint", "1_0"], "argument deg: not a number: '1_0'"),
+        (["setpoint", "\u0663"], "argument deg: not a number: '\u0663'"),
+        (["setpoint", " 3"], "argument deg: not a number: ' 3'"),
+        (["watch", "--count", "\uff13"], "--count: not an integer: '\uff13'"),
+        # before: "the following arguments are required: deg" (taken for an option)
+        (["setpoint", "-inf"], "argument deg: must be a finite number, got -inf"),
     ],
 )
 def test_watch_refuses_bad_arguments_before_connecting(
@@ -176,3 +186,84 @@ def test_a_mode_written_with_a_dash_or_capitals_is_the_operator_mode() -> None:
 
     for text in ("zero-speed", "ZERO_SPEED", " Zero-Speed "):
         assert build_parser().parse_args(["mode", text]).mode == "zero_speed"
+
+
+def _serve_once(path: str, behave) -> threading.Thread:
+    """A fake service at ``path`` that accepts one connection and runs ``behave(conn)``."""
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    srv.bind(path)
+    srv.listen(1)
+
+    def run() -> None:
+        conn, _ = srv.accept()
+        try:
+            behave(conn)
+        finally:
+            conn.close()
+            srv.close()
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def test_a_busy_service_is_unreachable_not_a_refusal(tmp_path: Path) -> None:
+    """ "too many connections" is no verdict of the service: exit 2, not 1. The answer is
+    read even when the service closed before finctl sent (a broken pipe)."""
+    path = str(tmp_path / "busy.sock")
+    t = _serve_once(
+        path, lambda c: c.sendall(b'{"ok":false,"busy":true,"error":"too many connections"}\n')
+    )
+    time.sleep(0.1)  # answered and closed before the client writes
+    code, _, err = run(path, "mode", "standby")
+    t.join(2)
+    assert code == finctl.EXIT_UNREACHABLE and "too many connections" in err, err
+
+
+def test_no_answer_to_a_state_changing_request_is_an_unknown_outcome(tmp_path: Path) -> None:
+    """No answer in time to ``mode park``: exit 4 and "may or may not have been applied".
+    Before: exit 2, "unreachable", while the service applied it later."""
+    path = str(tmp_path / "mute.sock")
+    t = _serve_once(path, lambda c: time.sleep(0.5))
+    client = finctl.Client(path, timeout_s=0.2)
+    with pytest.raises(finctl.NoAnswer, match="may or may not have been applied"):
+        client.call({"cmd": "mode", "mode": "park"})
+    client.close()
+    t.join(2)
+
+
+def test_the_answer_deadline_is_one_for_the_whole_answer(tmp_path: Path) -> None:
+    """A peer dripping a byte every 0.1 s (never a newline) is given up at the deadline.
+    Before, the timeout applied to each read: finctl waited for good."""
+    path = str(tmp_path / "drip.sock")
+
+    def drip(c: socket.socket) -> None:
+        for _ in range(30):
+            with contextlib.suppress(OSError):
+                c.sendall(b" ")
+            time.sleep(0.1)
+
+    t = _serve_once(path, drip)
+    client = finctl.Client(path, timeout_s=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(finctl.Unreachable, match=r"did not answer within 0\.5 s"):
+        client.call({"cmd": "status"})
+    assert time.monotonic() - t0 < 1.5
+    client.close()
+    t.join(4)
+
+
+def test_an_empty_finctl_socket_variable_means_the_default(monkeypatch) -> None:
+    monkeypatch.setenv("FINCTL_SOCKET", "")
+    assert finctl.build_parser().parse_args(["status"]).socket == finctl.DEFAULT_SOCKET
+
+
+def test_a_negative_setpoint_with_an_exponent_needs_no_double_dash() -> None:
+    """Before: argparse took "-1e1" for an option ("the following arguments are required")."""
+    argv = finctl._negative_setpoint_as_value(["setpoint", "-1e1"])
+    assert finctl.build_parser().parse_args(argv).deg == -10.0
+    assert finctl._negative_setpoint_as_value(["setpoint", "--", "-1e1"]) == [
+        "setpoint",
+        "--",
+        "-1e1",
+    ]

@@ -2029,3 +2029,64 @@ def test_a_second_master_commanding_the_valve_is_counted_and_reported(rig: Rig) 
     rig.node.send(can.Message(arbitration_id=0x20, data=b"\x01", is_extended_id=True))
     rig.tick(3)
     assert rig.status()["foreign_valve_commands"] == 1500
+
+
+def test_status_is_republished_after_slow_ticks_and_tells_its_age() -> None:
+    """Every wake-up 100 ms late: the status is published on each of these ticks (it is
+    due by time, not only every 20 executed ticks) and ``age_s`` says how old it is. Before,
+    a FAULT latched by the loop stayed LOCAL in the status for about 1.7 s."""
+    r = Rig(["supervision.overrun_trip_streak=1000"])
+    active_rig(r, 5.0)
+    assert r.status()["age_s"] is not None and r.status()["age_s"] < 0.02
+    r.clock.lag_ns = 100_000_000
+    r.tick(2)
+    s = r.status()
+    assert s["loop"]["ticks"] == r.loop.ticks  # the last tick's copy, not one 20 ticks back
+    r.clock.lag_ns = 0
+    r.clock.now_ns += 300_000_000  # nobody ticks for 0.3 s: the status says so
+    assert r.status()["age_s"] == pytest.approx(0.3, abs=0.01)
+    r.close()
+
+
+def test_status_tells_whether_the_angles_are_fresh_stale_or_never_received() -> None:
+    """``fin_sample`` / ``swash_sample``: "none" before the first frame (the 0.00 shown
+    means nothing), "fresh" within the sensor's timeout, "stale" beyond it (the value is the
+    last one). Before, the text view showed a never-received fin as streamlined."""
+    r = Rig()
+    r.script.send_fin = False
+    r.tick(30)
+    s = r.status()
+    assert (s["fin_sample"], s["swash_sample"]) == ("none", "fresh")
+    assert "fin angle        0.00 deg (no sample)" in finctl.format_status(s)
+    r.script.send_fin = True
+    r.tick(30)
+    assert r.status()["fin_sample"] == "fresh"
+    r.script.send_swash = False
+    r.tick(30)
+    s = r.status()
+    assert (s["fin_sample"], s["swash_sample"]) == ("fresh", "stale")
+    assert "(stale)" in finctl.format_status(s).splitlines()[2]  # the swashplate line
+    r.close()
+
+
+def test_local_mode_under_way_keeps_the_speed_limit() -> None:
+    """At 18 kn CONVENTIONAL limits the fin to the speed table's angle; LOCAL now does too
+    (a set-point beyond it is accepted and held to the limit, the answer says so). At rest
+    (0 kn) LOCAL keeps its ±43°. Before, LOCAL at 18 kn drove 40°."""
+    from fincontroller.service_config import speed_limit_rad
+
+    r = Rig()
+    r.script.send_ccu = True
+    r.script.ship_speed_kn = 18.0
+    active_rig(r)
+    lim = speed_limit_rad(r.cfg.modes.conventional_speed_limit, 18.0)
+    assert lim < 40.0 * DEG
+    req = r.request("setpoint", 40.0 * DEG)
+    assert req.accepted and "speed limit at 18 kn" in req.reason, req.reason
+    r.tick(20)
+    assert r.loop.command_rad == pytest.approx(lim)
+    assert r.status()["limit_deg"] == pytest.approx(round(math.degrees(lim), 3))
+    r.script.ship_speed_kn = 0.0
+    r.tick(20)
+    assert r.loop.command_rad == pytest.approx(40.0 * DEG)
+    r.close()

@@ -204,7 +204,8 @@ def format_status(s: dict[str, Any]) -> str:
         f"faults       {faults}" + (f"   (recent warnings: {warn})" if warn else ""),
         f"loop         {lp.get('rate_hz')} Hz, ticks {lp.get('ticks')}, lateness p99 "
         f"{lp.get('lateness_p99_us')} us, max {lp.get('lateness_max_us')} us, "
-        f"overruns {lp.get('overruns')}" + _age_mark(s.get("age_s")),
+        f"overruns {lp.get('overruns')}"
+        + _age_mark(s.get("age_s"), s.get("status_period_s") or 0.02),
         f"counts       e2e errors {s.get('e2e_errors')}, foreign valve commands "
         f"{s.get('foreign_valve_commands')}, implausible samples "
         f"{s.get('implausible_samples')}, solver fallbacks {law.get('solver_fallbacks')}, "
@@ -219,12 +220,12 @@ def _sample_mark(state: str | None) -> str:
     return {"none": " (no sample)", "stale": " (stale)"}.get(state or "fresh", "")
 
 
-#: a status copy older than this is said to be (the loop publishes every 20 ms)
+#: a status copy older than this, and than three of its publishing periods, is said to be
 STALE_STATUS_S = 0.2
 
 
-def _age_mark(age_s: float | None) -> str:
-    if age_s is None or age_s <= STALE_STATUS_S:
+def _age_mark(age_s: float | None, period_s: float) -> str:
+    if age_s is None or age_s <= max(STALE_STATUS_S, 3.0 * period_s):
         return ""
     return f"   STATUS {age_s:.1f} s OLD (the loop is not ticking)"
 

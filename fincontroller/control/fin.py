@@ -12,9 +12,10 @@ from __future__ import annotations
 from fincontroller.control.base import FinAngleLaw, FinLoopTelemetry
 from fincontroller.control.swashplate import SwashplatePD
 
-#: After a stall the law skips at most this many missed fin steps (100 ms at Ts = 5 ms,
-#: ≈ 8 µs each for the MPC), so that the tick after a long stall stays short; beyond it the
-#: law runs behind real time by the rest, as it did before skipping existed.
+#: After a stall the law skips at most this many missed fin steps (100 ms at Ts = 5 ms; for
+#: the MPC a planner step each, a preview of N_p steps when the command moves), so that the
+#: tick after a long stall stays short; beyond it the law runs behind real time by the
+#: rest, as it did before skipping existed.
 MAX_SKIPPED_FIN_STEPS = 20
 
 

@@ -1294,6 +1294,7 @@ class ControlLoop:
         age_s = max(0.0, (self.clock.monotonic_ns() - now) * 1e-9) if s["ticks"] else None
         return {
             "age_s": None if age_s is None else round(age_s, 3),
+            "status_period_s": self.cfg.service.status_period_s,  # how often it is published
             "mode": mode.name if isinstance(mode, Mode) else "INIT",
             "authority": s["authority"].name if isinstance(s["authority"], Authority) else "?",
             "fin_angle_deg": round(s["fin_rad"] / DEG, 3),

@@ -554,6 +554,8 @@ def test_a_request_whose_client_hung_up_is_not_applied(live: LiveRig) -> None:
     """The socket thread reaches a ``mode park`` late (here: delayed 0.3 s), after its
     client gave up and closed: it is not applied, and counted. Before, finctl reported
     "did not answer" (exit 2) and the mode changed later all the same."""
+    # under LOCAL authority, so that the PARK would be accepted if it were applied
+    assert talk(live.path, {"cmd": "authority", "authority": "local"})[0]["ok"]
     disp = live.server.dispatcher
     handle = disp.handle
 
@@ -572,7 +574,6 @@ def test_a_request_whose_client_hung_up_is_not_applied(live: LiveRig) -> None:
     (st,) = talk(live.path, {"cmd": "status"})
     assert st["status"]["control_socket"]["abandoned_requests"] == 1
     # a client that only shut down its sending side still waits: served and applied
-    assert talk(live.path, {"cmd": "authority", "authority": "local"})[0]["ok"]
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(5)
     s.connect(live.path)

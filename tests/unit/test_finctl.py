@@ -214,10 +214,13 @@ def test_a_busy_service_is_unreachable_not_a_refusal(tmp_path: Path) -> None:
     t = _serve_once(
         path, lambda c: c.sendall(b'{"ok":false,"busy":true,"error":"too many connections"}\n')
     )
-    time.sleep(0.1)  # answered and closed before the client writes
-    code, _, err = run(path, "mode", "standby")
-    t.join(2)
-    assert code == finctl.EXIT_UNREACHABLE and "too many connections" in err, err
+    client = finctl.Client(path)
+    client.connect()
+    t.join(2)  # answered and closed before the client writes: its send breaks the pipe
+    err = io.StringIO()
+    code = finctl._print_answer(client.call({"cmd": "mode", "mode": "standby"}), io.StringIO(), err)
+    client.close()
+    assert code == finctl.EXIT_UNREACHABLE and "too many connections" in err.getvalue()
 
 
 def test_no_answer_to_a_state_changing_request_is_an_unknown_outcome(tmp_path: Path) -> None:
@@ -267,3 +270,12 @@ def test_a_negative_setpoint_with_an_exponent_needs_no_double_dash() -> None:
         "--",
         "-1e1",
     ]
+
+
+def test_the_old_status_mark_follows_the_publishing_period() -> None:
+    """A copy 0.3 s old is stale at the default 20 ms period, not at a 0.5 s one (a
+    reviewer saw a healthy loop with ``service.status_period_s=0.5`` marked "not ticking")."""
+    assert "OLD" in finctl._age_mark(0.3, 0.02)
+    assert finctl._age_mark(0.3, 0.5) == ""
+    assert "OLD" in finctl._age_mark(1.6, 0.5)
+    assert finctl._age_mark(None, 0.02) == ""

@@ -1,12 +1,13 @@
-"""How a stall of the controller itself (missed base ticks) disturbs an offline step.
+"""How a stall of the controller itself (missed base ticks) disturbs an offline run.
 
 The fin servo misses ``gap`` base ticks from ``t0`` on (the valve current and swashplate
 set-point are held, as the runtime's last valve command is), then runs one tick with
 ``ticks = gap + 1``, as the daemon's loop does after a stall. Printed per case: the largest
-departure of the fin from the same run without a gap, measured after the gap, and the
-scenario's metrics. Run from the repository root:
+departure of the fin from the same run without a gap within ``--window-s`` after the gap
+(short, so that where friction happens to hold the fin at the end of a move does not
+count), and the scenario's metrics::
 
-    python scripts/stall_gap.py [--scenario step-0-40] [--controller mpc] [--json]
+    python -m hil.servo_gap [--scenario step-0-40] [--controller mpc] [--json]
 """
 
 from __future__ import annotations
@@ -44,11 +45,27 @@ class StallingServo:
 
 
 def run(scenario: str, controller: str, t0_s: float, gap: int) -> tuple[np.ndarray, dict]:
+    """The fin angle [°] at every base tick and the metrics, with ``gap`` ticks missed
+    from ``t0_s`` on (``gap`` 0: no stall)."""
     cfg = load_controller_config()
     servo = build_fin_servo(controller, cfg)
     k0 = round(t0_s / servo.base_ts_s)
     result = simulate(scenario, controller, servo=StallingServo(servo, k0, gap))
     return np.degrees(result.trace["fin_rad"]), result.metrics
+
+
+def departure_deg(
+    scenario: str, controller: str, t0_s: float, gap_ms: float, window_s: float
+) -> tuple[float, dict]:
+    """The largest |fin − fin without a gap| [°] within ``window_s`` after a ``gap_ms``
+    stall at ``t0_s``, and the stalled run's metrics."""
+    base_ts = load_controller_config().base_tick_s
+    gap = round(gap_ms * 1e-3 / base_ts)
+    base, _ = run(scenario, controller, 0.0, 0)
+    fin, m = run(scenario, controller, t0_s, gap)
+    k1 = round(t0_s / base_ts) + gap
+    k2 = k1 + round(window_s / base_ts)
+    return float(np.abs(fin - base)[k1:k2].max()), m
 
 
 def main() -> None:
@@ -57,20 +74,18 @@ def main() -> None:
     ap.add_argument("--controller", default="mpc")
     ap.add_argument("--t0", type=float, nargs="+", default=[0.15, 0.35, 0.6, 0.75])
     ap.add_argument("--gap-ms", type=int, nargs="+", default=[5, 10, 20, 50])
+    ap.add_argument("--window-s", type=float, default=0.1, help="departure measured over this")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    base, _ = run(a.scenario, a.controller, 0.0, 0)  # no gap
     rows = []
     for t0 in a.t0:
         for gap_ms in a.gap_ms:
-            gap = gap_ms  # base ticks of 1 ms
-            fin, m = run(a.scenario, a.controller, t0, gap)
-            k1 = round(t0 / 0.001) + gap
+            dep, m = departure_deg(a.scenario, a.controller, t0, gap_ms, a.window_s)
             rows.append(
                 {
                     "t0_s": t0,
                     "gap_ms": gap_ms,
-                    "max_departure_deg": round(float(np.abs(fin - base)[k1:].max()), 3),
+                    "max_departure_deg": round(dep, 3),
                     "overshoot_pct": m["overshoot_pct"],
                     "settling_time_s": m["settling_time_s"],
                 }
@@ -78,7 +93,10 @@ def main() -> None:
     if a.json:
         print(json.dumps(rows))
         return
-    print(f"{a.scenario}, {a.controller}: departure from the run without a gap, after it")
+    print(
+        f"{a.scenario}, {a.controller}: largest departure from the run without a gap, "
+        f"within {a.window_s:g} s after it"
+    )
     for r in rows:
         print(
             f"  gap {r['gap_ms']:3d} ms at {r['t0_s']:.2f} s: {r['max_departure_deg']:6.3f}°"

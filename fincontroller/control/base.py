@@ -60,8 +60,9 @@ class FinAngleLaw(Protocol):
 
     def skip(self, command_rad: float) -> None:
         """A fin-step deadline passed without a step (the harness stalled): advance the
-        law's own clock by one period — its planner towards ``command_rad``, its observer by
-        prediction, the time base of its integral and derivative — holding the set-point.
+        law's own clock by one period — its planner (``command_rad`` is the newest command;
+        the MPC plans on with the one it last stepped on), its observer by prediction, the
+        time base of its integral and derivative — holding the set-point.
         :class:`~fincontroller.control.fin.FinServo` calls it before the late step."""
         ...
 

@@ -156,6 +156,9 @@ class EsoMpcLaw:
         self._frame_max_steps = max(1, round(command_frame_max_s / ts_s))
         self._cmd_steps = 0  # fin steps since the command last changed
         self._cmd_interval = 0  # fin steps between its last two changes (0: none yet)
+        self._cmd_skipped = 0  # of the _cmd_steps, those skipped in a stall (skip())
+        self._skipping = False  # in skip(): the stream is extrapolated beyond its interval
+        self._last_command = math.nan  # the command of the last step, for skip()
         self._cmd_rate = 0.0  # rate of the last change, held between frames
         self.approach = approach
         self.kinematic = kinematic_compensation
@@ -178,15 +181,24 @@ class EsoMpcLaw:
         if cmd != self._plan_cmd_prev:  # a new command value (also the first step: NaN)
             steps = self._cmd_steps + 1
             rate = (cmd - self._plan_cmd_prev) / (steps * ts)
-            if steps > self._frame_max_steps or not abs(rate) <= self.td.rate_limit_at(cmd):
+            # the steps a stall of ours skipped are no pause of the sender's
+            sent = steps - self._cmd_skipped
+            if sent > self._frame_max_steps or not abs(rate) <= self.td.rate_limit_at(cmd):
                 rate = 0.0  # a set-point jump (or the first value): hold it
             self._plan_cmd_prev = cmd
             self._cmd_steps = 0
-            self._cmd_interval = steps
+            self._cmd_skipped = 0
+            self._cmd_interval = sent if sent > 1 else 1
             self._cmd_rate = rate
             return cmd, rate
         self._cmd_steps += 1
-        if self._cmd_rate != 0.0 and self._cmd_steps < self._cmd_interval:
+        # in a stall (skip(): at most MAX_SKIPPED_FIN_STEPS) a moving command is extrapolated
+        # on at its rate, not only to its next frame. Held at its interval's end instead (a
+        # variant tried, not kept), the plan fell behind and caught up with a jump: after a
+        # 50 ms stall in sine-26-9s 0.09–0.47° off the gap-free run, against 0.03–0.08°
+        # (python -m hil.servo_gap --scenario sine-26-9s --t0 19 20 21.5 --gap-ms 10 20 50
+        # --window-s 0.3)
+        if self._cmd_rate != 0.0 and (self._cmd_steps < self._cmd_interval or self._skipping):
             ahead = cmd + self._cmd_rate * (self._cmd_steps * ts)
             lim = self.fin_limit_rad  # extrapolated, never beyond the command's own limit
             return (lim if ahead > lim else (-lim if ahead < -lim else ahead)), self._cmd_rate
@@ -223,7 +235,8 @@ class EsoMpcLaw:
         self.td.reset(x1, w0)
         self._plan_cmd_prev = math.nan
         self._preview_cmd = math.nan
-        self._cmd_steps = self._cmd_interval = 0
+        self._cmd_steps = self._cmd_interval = self._cmd_skipped = 0
+        self._last_command = math.nan
         self._cmd_rate = 0.0
         if self.approach is not None:
             self.approach.reset()
@@ -361,6 +374,7 @@ class EsoMpcLaw:
         else:
             self._plan_cmd_prev = cmd
             self._cmd_steps = 0  # a stream after this starts afresh (one-step difference)
+            self._cmd_skipped = 0
             self._cmd_rate = 0.0
         shifted = rate == 0.0 and cmd == self._preview_cmd
         if shifted:
@@ -379,14 +393,25 @@ class EsoMpcLaw:
     def skip(self, command_rad: float) -> None:
         """A fin-step deadline the harness missed (a stall; :meth:`FinServo.tick` calls this
         for each but the step it runs late): the plan and the observer are kept on time
-        without a measurement. The planner advances one step towards ``command_rad`` (eq. 22)
-        and the period's remaining ESO sub-steps are predicted with the last input (eq. 30
+        without a measurement. The planner advances one step (eq. 22) towards the last
+        step's command, extrapolated at its rate if it moves (``command_rad``, the newest,
+        only before any step), and the period's remaining ESO sub-steps are predicted with
+        the last input (eq. 30
         without its correction); the set-point is held (the swashplate PD kept following it)
         and nothing is solved. The next step's increments (eq. 20) and d̂ then span one period.
         Before, a stall of n periods left the plan n − 1 steps and the observer up to n − 1
         periods behind real time."""
-        if math.isfinite(command_rad):
-            self._plan(command_rad)
+        # the command as the last step had it: what arrived during the stall is the late
+        # step's news (a moving command is extrapolated at its rate meanwhile; given the
+        # newest one, a stream's change over the whole stall counted as one step's)
+        cmd = self._last_command if math.isfinite(self._last_command) else command_rad
+        if math.isfinite(cmd):
+            self._skipping = True
+            try:
+                self._plan(cmd)
+            finally:
+                self._skipping = False
+            self._cmd_skipped += 1
             self._xr_valid = False  # the stacked reference was not advanced with the preview
         self._predict_unobserved(self.observer_substeps - self._observed)
         eso = self.eso
@@ -424,6 +449,7 @@ class EsoMpcLaw:
             tel.rejected_inputs += 1
             return self._u_prev
         # 1. planner preview and advance (eq. 22, 26)
+        self._last_command = command_rad
         shifted = self._plan(command_rad)
         am, wm, acm = self._alpha_m, self._omega_m, self._acc_m  # for single elements
         # 2. ESO with the applied, saturated swashplate angle (eq. 30); sub-steps the

@@ -19,3 +19,14 @@ def test_after_a_stall_in_the_run_the_fin_rejoins_the_gap_free_run(
     dep, m = departure_deg("step-0-40", "mpc", t0_s, gap_ms, 0.1)
     assert dep < 0.05, dep
     assert m["overshoot_pct"] <= 0.5
+
+
+@pytest.mark.parametrize("gap_ms", [20, 50])
+def test_after_a_stall_in_a_sine_the_plan_follows_the_moving_command(gap_ms: float) -> None:
+    """A stall in the middle of ``sine-26-9s``: the command streams on meanwhile. Within
+    0.3 s after the gap the fin stays within 0.05° of the gap-free run (0.013 and 0.034°).
+    Before, skip() planned with the newest command, so a stall's whole change counted as one
+    step's and was taken for a set-point jump (0.17 and 0.16° off); before skip() existed,
+    0.19 and 0.36°."""
+    dep, _ = departure_deg("sine-26-9s", "mpc", 19.0, gap_ms, 0.3)
+    assert dep < 0.05, dep

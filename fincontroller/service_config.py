@@ -512,6 +512,7 @@ def can_codec(cfg: ServiceConfig) -> Codec:
     if cfg.can.dbc is None:
         _check_ccu_timeout(cfg, codec)
         _check_hpu_levels(cfg, codec)
+        _check_valve_cycle(cfg, codec)
         return codec
     ref = Codec()
     for name in (*LOOP_INPUTS, *CONTROLLER_OUTPUTS):
@@ -534,7 +535,22 @@ def can_codec(cfg: ServiceConfig) -> Codec:
                 )
     _check_ccu_timeout(cfg, codec)
     _check_hpu_levels(cfg, codec)
+    _check_valve_cycle(cfg, codec)
     return codec
+
+
+def _check_valve_cycle(cfg: ServiceConfig, codec: Codec) -> None:
+    """ValveCommand goes out every base tick: a tick longer than its DBC cycle
+    (GenMsgCycleTime) would have the valve driver take the command for lost between two
+    frames. Before, ``loop.rate_hz: 250`` sent it every 4 ms against the DBC's 1 ms."""
+    cycle = codec.cycle_time_s("ValveCommand")
+    tick = 1.0 / cfg.loop.rate_hz
+    if tick > cycle * (1.0 + 1e-9):
+        raise ConfigError(
+            f"loop.rate_hz: {cfg.loop.rate_hz} Hz sends ValveCommand every {tick * 1e3:g} ms, "
+            f"longer than its DBC cycle ({cycle * 1e3:g} ms, GenMsgCycleTime): raise the "
+            "rate, or change the cycle in the DBC together with the valve driver's timeout"
+        )
 
 
 def _check_ccu_timeout(cfg: ServiceConfig, codec: Codec) -> None:

@@ -417,6 +417,10 @@ class ControlLoop:
         self._status_every = max(1, round(codec.cycle_time_s("ControllerStatus") / tick_s))
         self._diag_every = max(1, round(codec.cycle_time_s("ControllerDiagnostics") / tick_s))
         self._hb_every = max(1, round(codec.cycle_time_s("ControllerHeartbeat") / tick_s))
+        # the base deadline each is due at next (the first at its first full cycle)
+        self._status_due = self._status_every
+        self._hb_due = self._hb_every
+        self._diag_due = self._diag_every
         self._publish_every = max(1, round(cfg.service.status_period_s / tick_s))
         # ... and at least every status period of time: after missed ticks a count of
         # executed ticks alone left the status seconds old (a FAULT shown as LOCAL for 1.7 s)
@@ -793,13 +797,20 @@ class ControlLoop:
 
         # outputs
         self.bus.send(self._valve.refill(self._valve_msg, enable, valve * 1000.0))
-        t = self.ticks
-        if t % self._status_every == 0:
+        # The periodic frames are due by base deadline (ticks run + ticks missed), so that a
+        # frame that fell due in a gap goes out on the first tick after it. Counted in ticks
+        # run, a 95 ms stall stretched the heartbeat's gap to 194 ms (a CCU timing it out at
+        # three cycles would see the controller lost after a 200 ms stall).
+        t = self.ticks + self.missed_ticks
+        if t >= self._status_due:
             self._send_status()
-        if t % self._hb_every == 0:  # its own cycle, not only on ticks that send status
+            self._status_due = (t // self._status_every + 1) * self._status_every
+        if t >= self._hb_due:  # its own cycle, not only on ticks that send status
             self._send_heartbeat(self._node_state())
-        if t % self._diag_every == 0:
+            self._hb_due = (t // self._hb_every + 1) * self._hb_every
+        if t >= self._diag_due:
             self._send_diag()
+            self._diag_due = (t // self._diag_every + 1) * self._diag_every
         if t % self._publish_every == 0 or now - self._published_ns >= self._publish_period_ns:
             self._publish(now)
 

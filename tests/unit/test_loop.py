@@ -377,10 +377,11 @@ def test_a_swashplate_sample_beyond_its_travel_is_dropped_counted_and_times_out(
     assert rig.request("reset").accepted
 
 
-@pytest.mark.parametrize(("rate_hz", "fin_rate_hz"), [(1000, 200), (250, 50), (750, 150)])
+@pytest.mark.parametrize(("rate_hz", "fin_rate_hz"), [(1000, 200), (2000, 400), (1500, 300)])
 def test_heartbeat_keeps_its_dbc_cycle_at_any_loop_rate(rate_hz: int, fin_rate_hz: int) -> None:
     """ControllerHeartbeat every 100 ms (its DBC cycle) whatever the loop rate; before, it
-    went out only on ticks that also sent status: every 200 ms at 250 Hz, 800 ms at 750 Hz."""
+    went out only on ticks that also sent status (every 200 ms at 250 Hz, 800 ms at 750 Hz;
+    rates below the ValveCommand's 1 kHz are now refused, test_service_config.py)."""
     r = Rig([f"loop.rate_hz={rate_hz}", f"loop.fin_rate_hz={fin_rate_hz}"])
     try:
         beats: list[int] = []
@@ -2089,4 +2090,36 @@ def test_local_mode_under_way_keeps_the_speed_limit() -> None:
     r.script.ship_speed_kn = 0.0
     r.tick(20)
     assert r.loop.command_rad == pytest.approx(40.0 * DEG)
+    r.close()
+
+
+@pytest.mark.parametrize(
+    "frame", ["ControllerHeartbeat", "ControllerStatus", "ControllerDiagnostics"]
+)
+def test_a_periodic_frame_due_in_a_stall_goes_out_on_the_first_tick_after_it(frame: str) -> None:
+    """The status, diagnostics and heartbeat frames are due by base deadline, not by ticks
+    run: after a 150 ms stall the one that fell due in it is sent on the next tick, so the
+    gap is the stall's. Before, the count of ticks run went on after the stall: the next
+    frame came a whole cycle later (a heartbeat gap of 250 ms instead of 150 ms)."""
+    r = Rig(["supervision.overrun_trip_streak=1000", "supervision.sensor_timeout_cycles=500"])
+    active_rig(r, 5.0)
+    times: list[int] = []
+
+    def drain() -> None:
+        while (msg := r.node.recv(timeout=0)) is not None:
+            name, sig = r.node_codec.decode(msg)
+            if name == frame:
+                times.append(r.clock.monotonic_ns())
+            elif name == "ValveCommand":
+                r.valve.append((int(sig["ValveEnable"]), sig["ValveCurrent"]))
+
+    while not times:  # right after one went out
+        r.tick()
+        drain()
+    stall_in_the_sleep(r, 150)
+    for _ in range(120):
+        r.tick()
+        drain()
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert max(gaps) <= 152_000_000, gaps
     r.close()

@@ -202,6 +202,28 @@ def test_a_ccu_timeout_of_one_dbc_cycle_is_refused(tmp_path: Path) -> None:
             can_codec(cfg)
 
 
+def test_a_base_tick_longer_than_the_valve_commands_dbc_cycle_is_refused(tmp_path: Path) -> None:
+    """ValveCommand goes out every base tick. Before, ``loop.rate_hz: 250`` sent it every
+    4 ms against its 1 ms DBC cycle (a valve driver timing it out by the DBC would trip);
+    faster than the cycle is taken (more bus load, nothing lost)."""
+    from fincontroller.service_config import can_codec
+
+    for rate, fin, ok in (
+        (250, 50, False),
+        (750, 150, False),
+        (1000, 200, True),
+        (2000, 400, True),
+    ):
+        cfg = load_service_config(
+            write(tmp_path, MINIMAL), [f"loop.rate_hz={rate}", f"loop.fin_rate_hz={fin}"]
+        )
+        if ok:
+            can_codec(cfg)
+            continue
+        with pytest.raises(ConfigError, match=r"loop.rate_hz: .* longer than its DBC cycle \(1 ms"):
+            can_codec(cfg)
+
+
 @pytest.mark.parametrize(
     ("overrides", "needle"),
     [

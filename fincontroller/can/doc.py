@@ -18,7 +18,8 @@ DOC = Path(__file__).resolve().parents[2] / "docs" / "can.md"
 
 
 def _num(x: float) -> str:
-    return f"{x:g}"
+    # 12 significant digits: Uptime's 4294967.295 printed as 4.29497e+06 with the default 6
+    return f"{x:.12g}"
 
 
 def frame_bits(dlc: int, *, worst_case_stuffing: bool) -> int:

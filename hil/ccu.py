@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fincontroller.can.bus import BusConfig, ManagedBus
-from fincontroller.can.codec import Codec, E2EError
+from fincontroller.can.codec import Codec, CounterMonitor, E2EError
 from fincontroller.cliutil import fifo_priority, positive_seconds
 from fincontroller.settings import apply_overrides, from_mapping
 from hil.rtprio import raise_to_fifo
@@ -60,6 +60,10 @@ class Ccu:
         self.status: dict[str, float] = {}
         self.status_mode = "UNKNOWN"
         self.status_log: list[tuple[float, float, float, float, float, float]] = []
+        # ControllerStatus frames refused by CRC, length or alive counter (before: CRC and
+        # length only, and not counted: a controller repeating one status was believed)
+        self.status_counter = CounterMonitor()
+        self.status_e2e_errors = 0
         self._cycles = 0
         self._t0 = time.monotonic()
 
@@ -68,10 +72,14 @@ class Ccu:
             try:
                 decoded = self.decoder.decode(msg)
             except E2EError:
+                self.status_e2e_errors += 1
                 continue
             if decoded is None:
                 continue
-            _, sig = decoded
+            name, sig = decoded
+            if not self.status_counter.check(name, int(sig["AliveCounter"])):
+                self.status_e2e_errors += 1
+                continue
             self.status = sig
             self.status_mode = STATUS_MODES.get(int(sig["Mode"]), "UNKNOWN")
             self.status_log.append(
@@ -266,6 +274,9 @@ def main(args: argparse.Namespace) -> int:
         return 1
     finally:
         print(file=sys.stderr)
+        if ccu.status_e2e_errors:
+            print(f"fin-hil ccu: {ccu.status_e2e_errors} ControllerStatus frames failed E2E",
+                  file=sys.stderr)  # fmt: skip
         ccu.bus.close()
     if args.trace:
         status = np.array(ccu.status_log, dtype=float).reshape(-1, 6)

@@ -123,6 +123,7 @@ class PlantNode:
         # a ValveCommand whose alive counter does not advance (a stuck sender repeating one
         # frame) is no fresh command: it must not feed the valve watchdog
         self.valve_counter = CounterMonitor()
+        self.ccu_counter = CounterMonitor()
         self._valve_id = self.codec.frame_id("ValveCommand")
         # the frames the controller and this node act on: never sent as ``garbage``
         self._reserved_ids = frozenset(
@@ -159,7 +160,8 @@ class PlantNode:
         self.t_s = 0.0
         self.counts = {
             "valve_commands": 0, "valve_e2e_errors": 0, "valve_timeouts": 0,
-            "ccu_commands": 0, "unknown_frames": 0, "late_ticks": 0, "frames_sent": 0,
+            "ccu_commands": 0, "ccu_e2e_errors": 0, "unknown_frames": 0, "late_ticks": 0,
+            "frames_sent": 0,
             "send_failures": 0, "frozen_ms": 0,
         }  # fmt: skip
         self.longest_freeze_ms = 0
@@ -181,6 +183,8 @@ class PlantNode:
             except E2EError:
                 if msg.arbitration_id == self._valve_id:
                     self.counts["valve_e2e_errors"] += 1
+                else:  # the only other frame it reads: CcuCommand
+                    self.counts["ccu_e2e_errors"] += 1
                 continue
             if decoded is None:
                 self.counts["unknown_frames"] += 1
@@ -196,6 +200,11 @@ class PlantNode:
                 self.counts["valve_commands"] += 1
                 self._valve_timed_out = False
             else:
+                # the CCU's counter too (before: CRC only, so a CCU repeating one frame had
+                # every repeat taken)
+                if not self.ccu_counter.check(name, int(sig["AliveCounter"])):
+                    self.counts["ccu_e2e_errors"] += 1
+                    continue
                 self.counts["ccu_commands"] += 1
                 if self.cfg.node.speed_from_ccu:
                     self._set_speed(sig["ShipSpeed"])

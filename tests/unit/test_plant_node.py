@@ -87,3 +87,20 @@ def test_a_counter_jump_of_one_is_refused() -> None:
         with pytest.raises(ConfigError, match=f"fin_counter_jump step {step} is no jump"):
             parse_fault(f"fin_counter_jump={step}")
     assert parse_fault("fin_counter_jump=3").value == 3 and parse_fault("swash_counter_jump")
+
+
+def test_a_repeated_ccu_command_is_counted_not_taken() -> None:
+    """The node checks CcuCommand's alive counter as it does ValveCommand's. Before, the CRC
+    only: a CCU repeating one frame (its ship speed among it) had every repeat taken."""
+    node, tx = _node("node.speed_from_ccu=true")
+    try:
+        enc = Codec().encoder("CcuCommand")
+        frozen = enc.pack(0, 0.0, 12.0, 0.0)  # no request, 0°, 12 kn, no reset
+        for _ in range(5):
+            tx.send(frozen)
+            node.tick(1)
+        assert node.counts["ccu_commands"] == 1 and node.counts["ccu_e2e_errors"] == 4
+        assert abs(node.speed_kn - 12.0) < 1e-9  # the first one was taken
+    finally:
+        node.bus.close()
+        tx.shutdown()

@@ -9,9 +9,10 @@
 # use the serial transport on a port of the pty hub (docs/operator.md, "Development":
 # `python -m hil.canhub --ports 3 --dir /tmp/fin-can`, the plant on port0):
 #   fincontroller run --config deploy/dev.yaml --set can.interface=serial \
-#     --set can.channel=/tmp/fin-can/port1 --set supervision.sensor_timeout_cycles=200
-# (the ptys' hiccups exceed production's 2-cycle sensor timeout; deploy/hil.yaml relaxes
-# it the same way)
+#     --set can.channel=/tmp/fin-can/port1 --set supervision.sensor_timeout_cycles=200 \
+#     --set supervision.overrun_trip_streak=1000 --set loop.spin_us=0
+# (the ptys' hiccups exceed production's 2-cycle sensor timeout, and a loaded VM its
+# overrun streak; deploy/hil.yaml relaxes them the same way)
 can:
   interface: virtual
   channel: fin-dev

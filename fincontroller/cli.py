@@ -1,4 +1,4 @@
-"""``fincontroller`` command: ``run`` (the daemon) and ``bench step|loop``.
+"""``fincontroller`` command: ``run`` (the daemon) and ``bench step|loop|can``.
 
 Each subcommand lives in its own module and exposes ``add_arguments(parser)`` and
 ``main(args) -> int``; this file only wires them together.
@@ -53,6 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:  # a bad --set or --horizon of a bench: refused, nothing run
         print(f"fincontroller: configuration error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `fincontroller bench can | head`: before, a traceback
+        from fincontroller.cliutil import output_closed
+
+        return output_closed()
 
 
 if __name__ == "__main__":

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import re
 import signal
+import sys
 
 #: what the number types take: ASCII digits, a sign, a point and an exponent, nothing
 #: around them (Python's own int() and float() also take "1_0", " 3 " and other
@@ -72,6 +75,21 @@ def fifo_priority(text: str) -> int:
     if not 1 <= value <= 99:
         raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is 1..99, got {value}")
     return value
+
+
+#: the exit status of a command whose output could not be written (as finctl's)
+EXIT_OUTPUT_CLOSED = 3
+
+
+def output_closed() -> int:
+    """stdout's reader has gone (``… | head``): point stdout at /dev/null, so that the
+    interpreter's own flush at exit does not fail again with a traceback, and return
+    :data:`EXIT_OUTPUT_CLOSED` to exit with, quietly."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    return EXIT_OUTPUT_CLOSED
 
 
 def exit_on_sigterm() -> None:

@@ -13,6 +13,7 @@ import importlib
 import json
 import sys
 
+from fincontroller.cliutil import output_closed
 from fincontroller.settings import ConfigError
 
 # Subcommands implemented in their own modules (add_arguments/main), offered when present.
@@ -135,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"fin-hil: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `fin-hil sim … --json | head -c 100`: before, a traceback
+        return output_closed()
 
 
 if __name__ == "__main__":

@@ -40,7 +40,9 @@ from fincontroller.runtime.loop import RealClock
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=int, default=20, help="N_p (default 20)")
     p.add_argument("--backend", choices=("proxqp", "daqp"), default="proxqp")
-    p.add_argument("--steps", type=positive_int, default=2000, help="fin-loop steps to time")
+    p.add_argument(
+        "--steps", type=positive_int, default=2000, help="fin-loop steps to time (default 2000)"
+    )
     p.add_argument("--source", choices=("hil", "nominal"), default="hil")
     p.add_argument(
         "--paced",

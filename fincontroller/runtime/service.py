@@ -142,6 +142,12 @@ def main(args: argparse.Namespace) -> int:
     log = configure_logging(cfg.service.log_level, cfg.service.log_format, writer)
     svc = Service(cfg, ccfg, log, servo=servo, codec=codec, output=writer)
     code = svc.run()
+    # The objects frozen after start-up (realtime.gc_freeze) are never collected, so the
+    # solver's native objects outlived the interpreter's teardown: proxsuite's bindings then
+    # printed "nanobind: leaked …" warnings on stderr at every stop.
+    import gc
+
+    gc.unfreeze()
     if svc.output_blocked:
         # the log thread holds stdout's lock inside a write that never returns: the
         # interpreter's own flush of stdout at exit would wait for it (or abort): leave now,

@@ -368,7 +368,10 @@ def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None
     codec = Codec()
     with SocatPtyPair() as pair:
         notify = NotifyListener(tmp_path)
-        proc = start(write_config(tmp_path, "serial", pair.a), notify)
+        # the MPC (the production law; the configuration's default is pid1)
+        proc = start(
+            write_config(tmp_path, "serial", pair.a), notify, "--set", "controller.name=mpc"
+        )
         bus = can.Bus(interface="serial", channel=pair.b, baudrate=921_600, timeout=0.01)
         try:
             assert notify.wait_for("READY=1", 30), proc.poll()
@@ -396,6 +399,10 @@ def test_sigterm_over_serial_pty_last_frames_on_the_wire(tmp_path: Path) -> None
             bus.shutdown()
             notify.close()
     assert code == 0 and elapsed < 1.0
+    # the MPC's solver is freed before the interpreter's teardown (before: proxsuite's
+    # bindings printed "nanobind: leaked …" warnings at every stop; the gc was frozen)
+    assert proc.stderr is not None
+    assert "nanobind" not in proc.stderr.read().decode()
     valves = [s for n, s in tail if n == "ValveCommand"]
     assert valves and valves[-1]["ValveEnable"] == 0 and valves[-1]["ValveCurrent"] == 0.0
     beats = [s for n, s in tail if n == "ControllerHeartbeat"]

@@ -369,7 +369,10 @@ class PlantNode:
         self._send_periodic(f, ticks)
         self._send_junk(f, ticks * TICK_S)
         if not self.bus.healthy:
-            self.bus.reconnect(self.t_s)
+            if self.bus.reconnector is not None:  # live (run()): a worker opens, never blocks
+                self.bus.reconnect_nowait()
+            else:  # stepped by a test: on the simulated clock, in this thread
+                self.bus.reconnect(self.t_s)
 
     def run(
         self,
@@ -379,6 +382,9 @@ class PlantNode:
     ) -> None:
         """Tick on ``clock`` until ``stop()``; a stall of this process ≥ ``stall_report_ms``
         is reported when the loop runs again, or when it ends (stopped during the stall)."""
+        # A lost bus is reopened by a worker thread: opening blocks (a serial pty's open,
+        # tens of ms), and the node's ticks must not (before: reopened inside the tick)
+        self.bus.reconnect_in_background()
         start = clock()
         done = 0
         duration = self.cfg.node.duration_s

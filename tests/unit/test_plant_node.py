@@ -104,3 +104,27 @@ def test_a_repeated_ccu_command_is_counted_not_taken() -> None:
     finally:
         node.bus.close()
         tx.shutdown()
+
+
+def test_a_live_node_reopens_a_lost_bus_off_its_tick() -> None:
+    """With the reconnect worker of ``run()`` the tick never opens the bus itself (a serial
+    pty's open blocks for tens of ms); it only adopts what the worker opened. Before, the
+    tick called the blocking reconnect."""
+    node, tx = _node()
+    try:
+        rec = node.bus.reconnect_in_background(thread=False)  # the worker's part run by hand
+        node.bus._drop()  # the bus is lost
+        assert not node.bus.healthy
+
+        def blocking(_now: float) -> bool:
+            raise AssertionError("the tick opened the bus itself")
+
+        node.bus.reconnect = blocking  # type: ignore[method-assign]
+        node.tick(1)  # wakes the worker, adopts nothing yet
+        assert not node.bus.healthy
+        rec.work()  # the worker opens the bus
+        node.tick(1)  # the tick adopts it
+        assert node.bus.healthy
+    finally:
+        node.bus.close()
+        tx.shutdown()

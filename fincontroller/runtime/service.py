@@ -28,6 +28,7 @@ from fincontroller.runtime.logoutput import LineWriter
 from fincontroller.settings import ConfigError
 
 EXIT_CONFIG = 2
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 SWITCH_INTERVAL_S = 1e-4
 #: at shutdown the log thread gets this long to write the loop's last events; a thread
 #: still writing then is blocked on stdout (docs/operator.md, "Stop")
@@ -94,6 +95,26 @@ def configure_logging(
 
 
 def main(args: argparse.Namespace) -> int:
+    # A SIGTERM while starting (config, imports, the solver's first solve: about 0.5 s) is
+    # noted and ends the start cleanly at the next step, exit 0; before, it killed the
+    # process by the signal. (Before this line runs, the interpreter's default still does.)
+    early: list[int] = []
+    previous = {s: signal.signal(s, lambda n, _f: early.append(n)) for s in STOP_SIGNALS}
+    try:
+        return _main(args, early)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _stopped_while_starting(early: list[int]) -> bool:
+    if early:
+        print(f"fincontroller: stopped during start-up ({signal.Signals(early[0]).name})",
+              file=sys.stderr)  # fmt: skip
+    return bool(early)
+
+
+def _main(args: argparse.Namespace, early: list[int]) -> int:
     # -- 1. configuration: nothing is opened before it is known to be valid
     from fincontroller.service_config import (
         can_codec,
@@ -137,10 +158,13 @@ def main(args: argparse.Namespace) -> int:
     if args.check:
         print(f"fincontroller: configuration {args.config} is valid")
         return 0
+    if _stopped_while_starting(early):
+        return 0
 
     writer = LineWriter(sys.stdout)
     log = configure_logging(cfg.service.log_level, cfg.service.log_format, writer)
     svc = Service(cfg, ccfg, log, servo=servo, codec=codec, output=writer)
+    svc.early_stop = early
     code = svc.run()
     # The objects frozen after start-up (realtime.gc_freeze) are never collected, so the
     # solver's native objects outlived the interpreter's teardown: proxsuite's bindings then
@@ -179,6 +203,7 @@ class Service:
         self.stop = threading.Event()
         self.rt_report: list[dict[str, object]] = []
         self.loop_error: BaseException | None = None
+        self.early_stop: list[int] = []  # signals that came before run() handled them
 
     def _sink(self, event: str, fields: dict[str, Any]) -> None:
         level = "warning" if event in WARNING_EVENTS else "info"
@@ -228,6 +253,9 @@ class Service:
 
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
+        if self.early_stop:  # a SIGTERM came while starting: stop at the first tick
+            log.info("stopping", reason="signal during start-up")
+            loop.request_stop()
 
         # a non-real-time thread holding the GIL delays the loop by up to the switch
         # interval (5 ms by default): make the others hand it over quickly

@@ -18,6 +18,11 @@ from pathlib import Path
 
 from hil.canhub import END, START, SerialCanHub, split_frames
 
+try:  # tests/ as a package, or tests/unit on sys.path
+    from tests.unit.test_canhub import _drain
+except ModuleNotFoundError:
+    from test_canhub import _drain  # type: ignore[no-redef]
+
 
 def _frame(k: int, dlc: int) -> bytes:
     """A python-can serial frame, ID 0x10, ``dlc`` data bytes of ``k``."""
@@ -41,18 +46,6 @@ def _until(cond, timeout_s: float = 2.0) -> bool:
             return False
         time.sleep(0.001)
     return True
-
-
-def _read_all(fd: int) -> bytes:
-    out = bytearray()
-    while True:
-        try:
-            chunk = os.read(fd, 65536)
-        except BlockingIOError:
-            return bytes(out)
-        if not chunk:
-            return bytes(out)
-        out += chunk
 
 
 def test_a_reconnecting_node_gets_no_frame_end_held_for_its_previous_connection(
@@ -84,9 +77,9 @@ def test_a_reconnecting_node_gets_no_frame_end_held_for_its_previous_connection(
             assert _until(lambda: stalled.connected)
             os.write(tx, _frame(999, 8))
             got = bytearray()
-            assert _until(lambda: got.extend(_read_all(rx)) or len(got) >= len(_frame(999, 8)))
+            assert _until(lambda: got.extend(_drain(rx)) or len(got) >= len(_frame(999, 8)))
             time.sleep(0.02)  # anything more would have come with it
-            got += _read_all(rx)
+            got += _drain(rx)
         finally:
             os.close(tx)
             if rx >= 0:

@@ -9,22 +9,10 @@ import pytest
 
 try:  # tests/ as a package (tests/unit/__init__.py present) or tests/unit on sys.path
     from tests.unit.loop_rig import Rig
+    from tests.unit.test_loop import stall_in_the_sleep
 except ModuleNotFoundError:
     from loop_rig import Rig  # type: ignore[no-redef]
-
-
-def _stall_in_the_sleep(rig: Rig, ms: int) -> None:
-    """The next sleep oversleeps by ``ms`` while the sensor node keeps sending."""
-    armed = [True]
-
-    def hook(deadline: int) -> None:
-        if armed[0]:
-            armed[0] = False
-            for _ in range(ms):
-                rig._node(deadline)
-            rig.clock.now_ns += ms * 1_000_000
-
-    rig.clock.hooks.insert(0, hook)
+    from test_loop import stall_in_the_sleep  # type: ignore[no-redef]
 
 
 @pytest.mark.parametrize(
@@ -46,7 +34,7 @@ def test_after_a_stall_the_frames_are_back_on_the_base_deadline_grid(frame: str,
 
     while not sent:
         tick()
-    _stall_in_the_sleep(r, 155)  # ends off every grid
+    stall_in_the_sleep(r, 155)  # ends off every grid
     for _ in range(2 * cycle + 160):
         tick()
     late = [t for t in sent if t % cycle]

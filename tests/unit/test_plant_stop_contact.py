@@ -20,18 +20,12 @@ import pytest
 from hil.params import load_plant_params
 from hil.plant import FinEhssPlant
 
-NO_LOAD_NO_LOSS = [
-    "pump.leakage_internal=0",
-    "pump.leakage_external=0",
-    "circuit.cylinder_leakage=0",
-    "friction.mu_coulomb=0",
-    "friction.mu_static=0",
-    "friction.viscous_nms_per_rad=0",
-    "cylinder.seal_friction_n=0",
-    "fin.rotation_drag_nms2=0",
-    "fin.weight_n=0",
-    "fin.buoyancy_n=0",
-]
+try:  # tests/ as a package, or tests/unit on sys.path
+    from tests.unit.test_plant import LOSSLESS
+except ModuleNotFoundError:
+    from test_plant import LOSSLESS  # type: ignore[no-redef]
+
+NO_LOAD_NO_LOSS = LOSSLESS  # everything that dissipates or loads switched off, at 0 kn
 OVER_RAD = 1e-4  # into the stop
 RATE_RAD_S = 0.5  # |ω|: c·|ω| (1e5 N·m) far above k·over (5e3 N·m)
 

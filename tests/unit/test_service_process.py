@@ -571,26 +571,32 @@ def test_required_realtime_settings_not_applied_refuse_the_start(tmp_path: Path)
     assert final["valve_ma"] == 0.0
 
 
+def _main_with_a_sigterm_in(tmp_path: Path, module: str, name: str) -> subprocess.CompletedProcess:
+    """``service.main`` in a child process, ``module.name`` wrapped to send the process a
+    SIGTERM (systemctl stop, now) before it runs."""
+    cfg = write_config(tmp_path)
+    script = (
+        "import argparse, importlib, os, signal, sys\n"
+        "from fincontroller.runtime import service\n"
+        f"mod = importlib.import_module({module!r})\n"
+        f"real = getattr(mod, {name!r})\n"
+        "def wrapped(*a, **k):\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    return real(*a, **k)\n"
+        f"setattr(mod, {name!r}, wrapped)\n"
+        f"args = argparse.Namespace(config={str(cfg)!r}, overrides=[], check=False)\n"
+        "sys.exit(service.main(args))\n"
+    )
+    return subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=60
+    )
+
+
 def test_a_sigterm_while_starting_ends_the_start_cleanly(tmp_path: Path) -> None:
     """A SIGTERM that comes while the configuration is still being read (systemd stopping a
     unit that is just starting) ends the start with exit 0 and a line saying so, before the
     bus or the socket is opened. Before, the signal killed the process (exit -15)."""
-    cfg = write_config(tmp_path)
-    script = (
-        "import argparse, os, signal, sys\n"
-        "import fincontroller.service_config as sc\n"
-        "from fincontroller.runtime import service\n"
-        "real = sc.load_service_config\n"
-        "def loading(*a, **k):\n"
-        "    os.kill(os.getpid(), signal.SIGTERM)  # systemctl stop, now\n"
-        "    return real(*a, **k)\n"
-        "sc.load_service_config = loading\n"
-        f"args = argparse.Namespace(config={str(cfg)!r}, overrides=[], check=False)\n"
-        "sys.exit(service.main(args))\n"
-    )
-    r = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=60
-    )
+    r = _main_with_a_sigterm_in(tmp_path, "fincontroller.service_config", "load_service_config")
     assert r.returncode == 0, (r.returncode, r.stderr)
     assert "fincontroller: stopped during start-up (SIGTERM)" in r.stderr
     assert not (tmp_path / "ctl.sock").exists()  # nothing was opened
@@ -600,21 +606,7 @@ def test_a_sigterm_just_before_the_loop_starts_stops_it_at_its_first_tick(tmp_pa
     """A SIGTERM after the configuration was accepted but before the service installed its
     own handler (building the bus, the socket): the loop is started and stopped at its
     first tick, the valve neutral, exit 0. Before, the signal killed the process."""
-    cfg = write_config(tmp_path)
-    script = (
-        "import argparse, os, signal, sys\n"
-        "from fincontroller.runtime import service\n"
-        "real = service.configure_logging\n"
-        "def logging_up(*a, **k):\n"
-        "    os.kill(os.getpid(), signal.SIGTERM)\n"
-        "    return real(*a, **k)\n"
-        "service.configure_logging = logging_up\n"
-        f"args = argparse.Namespace(config={str(cfg)!r}, overrides=[], check=False)\n"
-        "sys.exit(service.main(args))\n"
-    )
-    r = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=60
-    )
+    r = _main_with_a_sigterm_in(tmp_path, "fincontroller.runtime.service", "configure_logging")
     assert r.returncode == 0, (r.returncode, r.stderr)
     events = [ln["event"] for ln in json_lines(r.stdout)]
     assert "loop_stopped" in events and events[-1] == "final_status", events

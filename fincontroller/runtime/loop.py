@@ -423,7 +423,8 @@ class ControlLoop:
         self._diag_due = self._diag_every
         self._publish_every = max(1, round(cfg.service.status_period_s / tick_s))
         # ... and at least every status period of time: after missed ticks a count of
-        # executed ticks alone left the status seconds old (a FAULT shown as LOCAL for 1.7 s)
+        # executed ticks alone left the status old (a FAULT could show as the earlier mode for
+        # 20 slow ticks)
         self._publish_period_ns = round(cfg.service.status_period_s * 1e9)
         self._published_ns = 0
         self._ccu_timeout_ns = round(cfg.modes.ccu_timeout_s * 1e9)
@@ -799,8 +800,9 @@ class ControlLoop:
         self.bus.send(self._valve.refill(self._valve_msg, enable, valve * 1000.0))
         # The periodic frames are due by base deadline (ticks run + ticks missed), so that a
         # frame that fell due in a gap goes out on the first tick after it. Counted in ticks
-        # run, a 95 ms stall stretched the heartbeat's gap to 194 ms (a CCU timing it out at
-        # three cycles would see the controller lost after a 200 ms stall).
+        # run, a 150 ms stall stretched the heartbeat's gap to 249 ms (tests/unit/test_loop.py:
+        # a whole cycle after the stall; a CCU timing it out at three cycles, 300 ms, would
+        # have taken the controller for lost after a stall of about 200 ms).
         t = self.ticks + self.missed_ticks
         if t >= self._status_due:
             self._send_status()

@@ -2100,7 +2100,7 @@ def test_a_periodic_frame_due_in_a_stall_goes_out_on_the_first_tick_after_it(fra
     """The status, diagnostics and heartbeat frames are due by base deadline, not by ticks
     run: after a 150 ms stall the one that fell due in it is sent on the next tick, so the
     gap is the stall's. Before, the count of ticks run went on after the stall: the next
-    frame came a whole cycle later (a heartbeat gap of 250 ms instead of 150 ms)."""
+    frame came a whole cycle later (a heartbeat gap of 249 ms instead of 150 ms)."""
     r = Rig(["supervision.overrun_trip_streak=1000", "supervision.sensor_timeout_cycles=500"])
     active_rig(r, 5.0)
     times: list[int] = []

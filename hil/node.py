@@ -383,7 +383,9 @@ class PlantNode:
         """Tick on ``clock`` until ``stop()``; a stall of this process ≥ ``stall_report_ms``
         is reported when the loop runs again, or when it ends (stopped during the stall)."""
         # A lost bus is reopened by a worker thread: opening blocks (a serial pty's open,
-        # tens of ms), and the node's ticks must not (before: reopened inside the tick)
+        # tens of ms), and the node's ticks must not (before: reopened inside the tick).
+        # main() starts the worker before it raises this thread to SCHED_FIFO, which the
+        # worker would inherit; here only if nobody did.
         self.bus.reconnect_in_background()
         start = clock()
         done = 0
@@ -465,6 +467,7 @@ def main(args: argparse.Namespace) -> int:
         f"fin-hil plant: {cfg.can.interface}:{cfg.can.channel}, {len(cfg.faults)} fault(s)",
         file=sys.stderr, flush=True,
     )  # fmt: skip
+    node.bus.reconnect_in_background()  # its worker at this thread's (normal) policy
     raise_to_fifo(args.fifo, "fin-hil plant")  # after the imports and the bus (hil/rtprio.py)
     try:
         node.run(lambda: stopping["flag"])

@@ -192,13 +192,20 @@ class EsoMpcLaw:
             self._cmd_rate = rate
             return cmd, rate
         self._cmd_steps += 1
-        # in a stall (skip(): at most MAX_SKIPPED_FIN_STEPS) a moving command is extrapolated
-        # on at its rate, not only to its next frame. Held at its interval's end instead (a
-        # variant tried, not kept), the plan fell behind and caught up with a jump: after a
-        # 50 ms stall in sine-26-9s 0.09–0.47° off the gap-free run, against 0.03–0.08°
-        # (python -m hil.servo_gap --scenario sine-26-9s --t0 19 20 21.5 --gap-ms 10 20 50
-        # --window-s 0.3)
-        if self._cmd_rate != 0.0 and (self._cmd_steps < self._cmd_interval or self._skipping):
+        # In a stall (skip(): at most MAX_SKIPPED_FIN_STEPS) a command that was still
+        # streaming when the stall began is extrapolated on at its rate, not only to its next
+        # frame. Held at its interval's end instead (a variant tried, not kept), the plan fell
+        # behind and caught up with a jump: after a 50 ms stall in sine-26-9s 0.09–0.47° off
+        # the gap-free run, against 0.03–0.08° (python -m hil.servo_gap --scenario sine-26-9s
+        # --t0 19 20 21.5 --gap-ms 10 20 50 --window-s 0.3). A command held since (its last
+        # rate is kept, unused) is not: extrapolated from the ramp's end, a stall long after
+        # it sent the plan away from the held command (tests/unit/
+        # test_command_stream_after_stall.py).
+        live = self._cmd_steps < self._cmd_interval
+        if self._skipping:
+            live = self._cmd_steps - self._cmd_skipped <= self._cmd_interval
+            self._cmd_skipped += 1  # a skipped step of an unchanged command
+        if self._cmd_rate != 0.0 and live:
             ahead = cmd + self._cmd_rate * (self._cmd_steps * ts)
             lim = self.fin_limit_rad  # extrapolated, never beyond the command's own limit
             return (lim if ahead > lim else (-lim if ahead < -lim else ahead)), self._cmd_rate
@@ -411,7 +418,6 @@ class EsoMpcLaw:
                 self._plan(cmd)
             finally:
                 self._skipping = False
-            self._cmd_skipped += 1
             self._xr_valid = False  # the stacked reference was not advanced with the preview
         self._predict_unobserved(self.observer_substeps - self._observed)
         eso = self.eso

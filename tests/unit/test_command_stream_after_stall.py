@@ -67,3 +67,47 @@ def test_a_final_approach_spends_the_skips_of_a_stall_before_it() -> None:
         law.step(0.0, 0.0, 0.0)
     law.step(0.1 * DEG, 0.0, 0.0)  # five steps after the approach's end
     assert law._cmd_rate == 0.0
+
+
+def test_a_stall_long_after_a_ramp_ended_leaves_the_plan_on_the_held_command() -> None:
+    """A ramp to 10° (20°/s in 10 ms frames), then the command held for 1 s, then a 100 ms
+    stall: the planner stays on 10°. The ramp's last rate is kept (unused while the command
+    is held); a skip extrapolated with it from the ramp's end, 1 s back, and sent the plan
+    away from 10° (found by a review). Only a command still streaming when the stall began
+    is extrapolated."""
+    law = build_eso_mpc(load_controller_config())
+    law.reset(0.0, 0.0)
+    cmd = 0.0
+    while cmd < 10.0 * DEG - 1e-12:  # +0.2° every second step (every 10 ms): 20°/s
+        cmd = min(cmd + 0.2 * DEG, 10.0 * DEG)
+        for _ in range(2):
+            law.step(cmd, law.td.alpha, 0.0)
+    for _ in range(200):  # held for 1 s: the plan settles on it
+        law.step(cmd, law.td.alpha, 0.0)
+    assert abs(law.td.alpha - cmd) < 1e-6 and abs(law.td.omega) < 1e-6
+    for _ in range(20):  # a 100 ms stall
+        law.skip(cmd)
+    assert abs(law.td.alpha - cmd) < 1e-6 and abs(law.td.omega) < 1e-6
+
+
+def test_a_skip_right_after_a_reset_is_not_taken_for_a_pause_of_the_sender() -> None:
+    """The first command after a reset reaches the planner in a skip: the skip is that
+    change, not a pause inside a frame interval. Then 5 steps without a change are a pause
+    beyond ``command_frame_max_s`` (4 steps), so the next value is a set-point jump (no
+    feed-forward rate), as when the first call is a step. Before, the skip was counted
+    as skipped and the pause taken for a frame of a stream."""
+
+    def rate(first_is_skip: bool) -> float:
+        law = build_eso_mpc(load_controller_config())
+        law.reset(10.0 * DEG, 0.0)
+        if first_is_skip:
+            law.skip(10.0 * DEG)
+        else:
+            law.step(10.0 * DEG, 10.0 * DEG, 0.0)
+        for _ in range(4):
+            law.step(10.0 * DEG, 10.0 * DEG, 0.0)
+        law.step(10.5 * DEG, 10.0 * DEG, 0.0)
+        return law._cmd_rate
+
+    assert rate(first_is_skip=False) == 0.0
+    assert rate(first_is_skip=True) == 0.0

@@ -509,19 +509,25 @@ def can_codec(cfg: ServiceConfig) -> Codec:
         codec = Codec(cfg.can.dbc)
     except Exception as exc:  # cantools' parse errors, and the codec's own ValueErrors
         raise ConfigError(f"can.dbc: {cfg.can.dbc}: {exc}") from exc
-    if cfg.can.dbc is None:
-        _check_ccu_timeout(cfg, codec)
-        _check_hpu_levels(cfg, codec)
-        _check_valve_cycle(cfg, codec)
-        return codec
+    if cfg.can.dbc is not None:
+        _check_site_dbc(cfg.can.dbc, codec)
+    _check_ccu_timeout(cfg, codec)
+    _check_hpu_levels(cfg, codec)
+    _check_valve_cycle(cfg, codec)
+    return codec
+
+
+def _check_site_dbc(path: str, codec: Codec) -> None:
+    """A site DBC has every frame the loop reads or sends, with the packaged DBC's signals
+    in the same order and units (scaling may differ: the loop uses physical values)."""
     ref = Codec()
     for name in (*LOOP_INPUTS, *CONTROLLER_OUTPUTS):
         if name not in codec.layouts:
-            raise ConfigError(f"can.dbc: {cfg.can.dbc}: no message {name}")
+            raise ConfigError(f"can.dbc: {path}: no message {name}")
         got, want = codec.layouts[name].signal_names, ref.layouts[name].signal_names
         if got != want:
             raise ConfigError(
-                f"can.dbc: {cfg.can.dbc}: {name} has signals {', '.join(got)}; "
+                f"can.dbc: {path}: {name} has signals {', '.join(got)}; "
                 f"the loop needs {', '.join(want)}"
             )
         # scaling may differ (the loop uses physical values); the unit it converts from not
@@ -530,13 +536,9 @@ def can_codec(cfg: ServiceConfig) -> Codec:
         ):
             if sig.unit != ref_sig.unit:
                 raise ConfigError(
-                    f"can.dbc: {cfg.can.dbc}: {name}.{sig.name} is in {sig.unit!r}; "
+                    f"can.dbc: {path}: {name}.{sig.name} is in {sig.unit!r}; "
                     f"the loop needs {ref_sig.unit!r}"
                 )
-    _check_ccu_timeout(cfg, codec)
-    _check_hpu_levels(cfg, codec)
-    _check_valve_cycle(cfg, codec)
-    return codec
 
 
 def _check_valve_cycle(cfg: ServiceConfig, codec: Codec) -> None:

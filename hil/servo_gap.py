@@ -55,13 +55,20 @@ def run(scenario: str, controller: str, t0_s: float, gap: int) -> tuple[np.ndarr
 
 
 def departure_deg(
-    scenario: str, controller: str, t0_s: float, gap_ms: float, window_s: float
+    scenario: str,
+    controller: str,
+    t0_s: float,
+    gap_ms: float,
+    window_s: float,
+    base: np.ndarray | None = None,
 ) -> tuple[float, dict]:
     """The largest |fin − fin without a gap| [°] within ``window_s`` after a ``gap_ms``
-    stall at ``t0_s``, and the stalled run's metrics."""
+    stall at ``t0_s``, and the stalled run's metrics. ``base``: the run without a gap, if
+    already at hand (it is the same for every stall of a scenario)."""
     base_ts = load_controller_config().base_tick_s
     gap = round(gap_ms * 1e-3 / base_ts)
-    base, _ = run(scenario, controller, 0.0, 0)
+    if base is None:
+        base, _ = run(scenario, controller, 0.0, 0)
     fin, m = run(scenario, controller, t0_s, gap)
     k1 = round(t0_s / base_ts) + gap
     k2 = k1 + round(window_s / base_ts)
@@ -78,9 +85,10 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     rows = []
+    base, _ = run(a.scenario, a.controller, 0.0, 0)  # once: the run without a gap
     for t0 in a.t0:
         for gap_ms in a.gap_ms:
-            dep, m = departure_deg(a.scenario, a.controller, t0, gap_ms, a.window_s)
+            dep, m = departure_deg(a.scenario, a.controller, t0, gap_ms, a.window_s, base)
             rows.append(
                 {
                     "t0_s": t0,

@@ -157,7 +157,6 @@ class EsoMpcLaw:
         self._cmd_steps = 0  # fin steps since the command last changed
         self._cmd_interval = 0  # fin steps between its last two changes (0: none yet)
         self._cmd_skipped = 0  # of the _cmd_steps, those skipped in a stall (skip())
-        self._skipping = False  # in skip(): the stream is extrapolated beyond its interval
         self._last_command = math.nan  # the command of the last step, for skip()
         self._cmd_rate = 0.0  # rate of the last change, held between frames
         self.approach = approach
@@ -169,7 +168,7 @@ class EsoMpcLaw:
         self._estimator_resets = 0
         self._u_in = 0.0  # the ESO's last input (rate-equivalent), for predict-only sub-steps
 
-    def _command_stream(self, cmd: float) -> tuple[float, float]:
+    def _command_stream(self, cmd: float, skipping: bool = False) -> tuple[float, float]:
         """The planner's command and its rate (feed-forward) for a command ``cmd`` that may
         arrive in frames: ``(cmd, rate)`` on a step where it changed, the rate being the
         change over the fin steps since the previous change; on the steps until the next
@@ -202,7 +201,7 @@ class EsoMpcLaw:
         # it sent the plan away from the held command (tests/unit/
         # test_command_stream_after_stall.py).
         live = self._cmd_steps < self._cmd_interval
-        if self._skipping:
+        if skipping:  # in skip(): the stream is extrapolated beyond its interval
             live = self._cmd_steps - self._cmd_skipped <= self._cmd_interval
             self._cmd_skipped += 1  # a skipped step of an unchanged command
         if self._cmd_rate != 0.0 and live:
@@ -349,7 +348,7 @@ class EsoMpcLaw:
             self._estimator_resets += 1
             self.telemetry.estimator_resets = self._estimator_resets
 
-    def _plan(self, command_rad: float) -> bool:
+    def _plan(self, command_rad: float, skipping: bool = False) -> bool:
         """Step 1 of :meth:`step`: the planner's preview from its state (eq. 26) for the
         command clipped to the fin limit (held back or crept by the final approach, or
         extrapolated at its own rate), then the planner advanced one step (eq. 22). Returns
@@ -377,7 +376,7 @@ class EsoMpcLaw:
         # still counts as one (``was_active``): its command-difference rate is not used, so a
         # moving command gets its feed-forward from the next step on.
         if stop != stop and self.command_feedforward:
-            cmd, rate = self._command_stream(cmd)
+            cmd, rate = self._command_stream(cmd, skipping)
         else:
             self._plan_cmd_prev = cmd
             self._cmd_steps = 0  # a stream after this starts afresh (one-step difference)
@@ -413,11 +412,7 @@ class EsoMpcLaw:
         # newest one, a stream's change over the whole stall counted as one step's)
         cmd = self._last_command if math.isfinite(self._last_command) else command_rad
         if math.isfinite(cmd):
-            self._skipping = True
-            try:
-                self._plan(cmd)
-            finally:
-                self._skipping = False
+            self._plan(cmd, skipping=True)
             self._xr_valid = False  # the stacked reference was not advanced with the preview
         self._predict_unobserved(self.observer_substeps - self._observed)
         eso = self.eso

@@ -79,7 +79,6 @@ class Dispatcher:
         if not isinstance(doc, dict) or not isinstance(doc.get("cmd"), str):
             return _err('a request is a JSON object with a "cmd" string')
         cmd = doc["cmd"]
-        submit = self._submit
         try:
             if cmd == "status":
                 status = self.loop.status()
@@ -91,12 +90,14 @@ class Dispatcher:
             if cmd == "faults":
                 return {"ok": True, **self.loop.faults_detail()}
             if cmd == "mode":
-                return submit(Request("mode", parse_mode(str(doc.get("mode", "")))), client_gone)
+                return self._submit(
+                    Request("mode", parse_mode(str(doc.get("mode", "")))), client_gone
+                )
             if cmd == "authority":
                 text = str(doc.get("authority", "")).strip().upper()
                 if text not in Authority.__members__:
                     return _err(f"authority must be local or remote, got {doc.get('authority')!r}")
-                return submit(Request("authority", Authority[text]), client_gone)
+                return self._submit(Request("authority", Authority[text]), client_gone)
             if cmd == "setpoint":
                 deg = doc.get("deg")
                 if isinstance(deg, bool) or not isinstance(deg, (int, float)):
@@ -107,9 +108,9 @@ class Dispatcher:
                     finite = False
                 if not finite:
                     return _err("setpoint must be a finite number of degrees")
-                return submit(Request("setpoint", math.radians(deg)), client_gone)
+                return self._submit(Request("setpoint", math.radians(deg)), client_gone)
             if cmd == "reset":
-                return submit(Request("reset"), client_gone)
+                return self._submit(Request("reset"), client_gone)
         except ValueError as exc:
             return _err(str(exc))
         except RuntimeError as exc:  # StatusBoard.read: no consistent copy (loop stuck mid-write)

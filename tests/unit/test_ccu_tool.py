@@ -106,29 +106,3 @@ def test_after_a_stall_of_its_own_the_ccu_sends_the_newest_command_not_a_burst()
     # close to the next deadline, so a few short gaps are allowed
     assert np.count_nonzero(gaps < 0.001) <= 3
     assert np.all(np.diff(trace["t_mono"]) >= 0) and len(trace["t_mono"]) == 260
-
-
-def test_a_controller_repeating_one_status_frame_is_not_believed() -> None:
-    """The CCU tool checks ControllerStatus's alive counter and counts what fails. Before,
-    only the CRC: a stuck controller repeating one status had all five repeats logged."""
-    import can
-
-    from fincontroller.can.bus import BusConfig, ManagedBus
-    from fincontroller.can.codec import Codec
-    from hil.ccu import Ccu
-
-    codec = Codec()
-    bus = ManagedBus(
-        BusConfig(interface="virtual", channel="ccu-status-repeat"), receive=("ControllerStatus",)
-    )
-    tx = can.Bus(interface="virtual", channel="ccu-status-repeat")
-    try:
-        ccu = Ccu(bus, codec)
-        frame = codec.encoder("ControllerStatus").pack(3, 1, 10.0, 10.0, 5.0, 0)
-        for _ in range(5):
-            tx.send(frame)  # the same alive counter every time
-            ccu.cycle()
-        assert len(ccu.status_log) == 1 and ccu.status_e2e_errors == 4
-    finally:
-        bus.close()
-        tx.shutdown()

@@ -1,8 +1,11 @@
-"""The HIL tools count the frames they refuse by CRC, not only those refused by their alive
-counter: the CCU tool a ControllerStatus with a bad CRC (``status_e2e_errors``), the plant
-node a CcuCommand with a bad CRC (``ccu_e2e_errors``, not ``valve_e2e_errors``)."""
+"""The HIL tools check CRC and alive counter of what they read and count what they refuse:
+the CCU tool a ControllerStatus (``status_e2e_errors``), the plant node a CcuCommand
+(``ccu_e2e_errors``, not ``valve_e2e_errors``)."""
 
 from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
 
 import can
 
@@ -20,14 +23,21 @@ def _corrupted(msg: can.Message) -> can.Message:
     )
 
 
-def test_the_ccu_tool_counts_a_controller_status_with_a_bad_crc() -> None:
+@contextlib.contextmanager
+def _ccu_on_a_virtual_bus(channel: str) -> Iterator[tuple[Ccu, can.BusABC, Codec]]:
+    """The CCU tool on a virtual bus, and a bus to send it frames from."""
     codec = Codec()
-    bus = ManagedBus(
-        BusConfig(interface="virtual", channel="ccu-crc"), receive=("ControllerStatus",)
-    )
-    tx = can.Bus(interface="virtual", channel="ccu-crc")
+    bus = ManagedBus(BusConfig(interface="virtual", channel=channel), receive=("ControllerStatus",))
+    tx = can.Bus(interface="virtual", channel=channel)
     try:
-        ccu = Ccu(bus, codec)
+        yield Ccu(bus, codec), tx, codec
+    finally:
+        bus.close()
+        tx.shutdown()
+
+
+def test_the_ccu_tool_counts_a_controller_status_with_a_bad_crc() -> None:
+    with _ccu_on_a_virtual_bus("ccu-crc") as (ccu, tx, codec):
         enc = codec.encoder("ControllerStatus")
         tx.send(_corrupted(enc.pack(3, 1, 10.0, 10.0, 5.0, 0)))
         ccu.cycle()
@@ -35,9 +45,17 @@ def test_the_ccu_tool_counts_a_controller_status_with_a_bad_crc() -> None:
         tx.send(enc.pack(3, 1, 10.0, 10.0, 5.0, 0))  # a good one is still taken
         ccu.cycle()
         assert ccu.status_e2e_errors == 1 and len(ccu.status_log) == 1
-    finally:
-        bus.close()
-        tx.shutdown()
+
+
+def test_a_controller_repeating_one_status_frame_is_not_believed() -> None:
+    """The CCU tool checks ControllerStatus's alive counter and counts what fails. Before,
+    only the CRC: a stuck controller repeating one status had all five repeats logged."""
+    with _ccu_on_a_virtual_bus("ccu-status-repeat") as (ccu, tx, codec):
+        frame = codec.encoder("ControllerStatus").pack(3, 1, 10.0, 10.0, 5.0, 0)
+        for _ in range(5):
+            tx.send(frame)  # the same alive counter every time
+            ccu.cycle()
+        assert len(ccu.status_log) == 1 and ccu.status_e2e_errors == 4
 
 
 def test_the_plant_node_counts_a_ccu_command_with_a_bad_crc() -> None:
